@@ -1,0 +1,534 @@
+"""Granular beds: fill a box with random non-overlapping spheres, settle them, measure, save, cache.
+
+Pipeline (each step a plain function; :func:`build_bed` chains them and uses the cache):
+
+1. :func:`fill_box` - random sequential addition (RSA) of spheres with radii uniform in
+   ``radius * (1 +- polydispersity)`` (numpy ``default_rng(seed)``), uniformly inside the
+   container footprint, in a column whose height gives a loose solid fraction ``fill_fraction``
+   (default 0.30, below the RSA jamming limit of about 0.38). Overlaps are rejected with a
+   k-d tree (scipy), in batches, so the cost is O(N log N) per batch: 100k spheres in a few
+   seconds. No sphere overlaps another or a wall.
+2. :func:`settle` - run the engine under gravity from rest until the bed is at rest. Criterion
+   (checked every ``check_every`` steps, after at least the free-fall time of the fill column
+   sqrt(2 H_fill / g) has elapsed): the mean kinetic energy per particle (translational +
+   rotational) is below ``ke_threshold_factor * m g d`` with m, d the mean particle mass and
+   diameter (default factor 1e-5: for 6 mm plastic spheres an r.m.s. speed of about 1.4 mm/s).
+   ``max_settle_time`` bounds the run; not settling by then is an error.
+3. :func:`packing_fraction` - solid fraction in a box away from the walls (``wall_margin``,
+   default 2 mean diameters from the side walls and the floor) and the free surface
+   (``surface_margin``, default 3 diameters below it), by sampling a regular grid of points
+   (spacing d/10) and counting those inside a sphere. The free surface is the median, over
+   columns of 2 d x 2 d, of the highest sphere top in each column.
+4. :func:`save_bed` / :func:`load_bed` - HDF5 bed files (format below); :class:`BedCache` - a
+   directory of settled beds keyed by :func:`bed_key`, a hash of the bed spec and of the model
+   parameters that affect settling.
+
+Bed file format (HDF5, format ``sandswim-dem-bed``, version 1), SI units:
+
+- root attributes: ``format``, ``format_version``, ``key`` (cache key), ``spec`` (canonical JSON
+  of :class:`BedSpec`), ``model`` (canonical JSON of the settling model), one flattened
+  attribute per model parameter ``model.<path>`` (e.g. ``model.material.youngs_modulus``),
+  ``n_particles``, ``settle_steps``, ``settle_time`` [s], ``kinetic_energy_per_particle`` [J],
+  ``packing_fraction`` [1], ``surface_height`` [m], ``created_utc``, ``conventions``.
+- group ``/particles``: one dataset per :class:`dem.state.ParticleArrays` field, rows ordered by
+  ``particle_id`` (0..N-1), each with a ``units`` attribute: ``position`` (N,3) f64 [m],
+  ``velocity`` (N,3) [m/s], ``angular_velocity`` (N,3) [rad/s], ``radius`` (N,) [m], ...
+
+A file that is not a bed file, has a different format version, missing or mis-shaped datasets,
+non-finite values, particles outside the container, or (when a model is given) was settled
+with other model parameters raises :class:`BedFileError` naming the file and the problem.
+
+Cache: directory ``$SANDSWIM_CACHE/beds`` if ``SANDSWIM_CACHE`` is set, else
+``~/.cache/sandswim/beds``; entries ``<key>.h5``. Writes are atomic (temporary name + rename),
+and a per-key lock file (``fcntl.flock``) makes a second process wait for the first one's bed
+instead of settling the same bed twice.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import fcntl
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import h5py
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dem.io import atomic_path, canonical_json, ensure_writable_dir, stable_hash, to_plain
+
+BED_FORMAT = "sandswim-dem-bed"
+BED_FORMAT_VERSION = 1
+# Bump when the fill or settle algorithm changes, so cached beds from the old one are not reused.
+BED_ALGORITHM_VERSION = 1
+
+PARTICLE_UNITS = {
+    "position": "m",
+    "velocity": "m/s",
+    "angular_velocity": "rad/s",
+    "radius": "m",
+    "mass": "kg",
+    "density": "kg/m^3",
+    "particle_id": "1",
+}
+BED_CONVENTIONS = (
+    "SI units; z is up (gravity along -z); rows ordered by particle_id; positions are sphere "
+    "centres in the container frame; velocities and angular velocities in the world frame."
+)
+
+
+class BedFileError(ValueError):
+    """A bed file is corrupt, of another format, or does not match the requested model/spec."""
+
+
+class BedSettleError(RuntimeError):
+    """A bed did not come to rest within the allowed time, or the engine blew up."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BedSpec:
+    """What a bed is made of, apart from the model (material, laws, container, gravity, dt).
+
+    n_particles: number of spheres (>= 1).
+    radius: mean sphere radius [m] (> 0).
+    polydispersity: radii uniform in radius * (1 +- polydispersity), in [0, 0.5).
+    seed: numpy RNG seed of the fill.
+    fill_fraction: solid fraction of the initial random fill, in (0, 0.35].
+    ke_threshold_factor: settled when the mean kinetic energy per particle < factor * m g d (> 0).
+    max_settle_time: simulated time limit of the settling run [s] (> 0).
+    check_every: steps between kinetic-energy checks while settling (>= 1).
+    """
+
+    n_particles: int
+    radius: float
+    polydispersity: float = 0.02
+    seed: int = 0
+    fill_fraction: float = 0.30
+    ke_threshold_factor: float = 1e-5
+    max_settle_time: float = 3.0
+    check_every: int = 500
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.n_particles, (int, np.integer)) and self.n_particles >= 1,
+                 "n_particles", self.n_particles, "an integer >= 1")
+        _require(_finite(self.radius) and self.radius > 0, "radius", self.radius, "> 0 m")
+        _require(_finite(self.polydispersity) and 0 <= self.polydispersity < 0.5,
+                 "polydispersity", self.polydispersity, "[0, 0.5)")
+        _require(isinstance(self.seed, (int, np.integer)) and self.seed >= 0, "seed", self.seed,
+                 "an integer >= 0")
+        _require(_finite(self.fill_fraction) and 0 < self.fill_fraction <= 0.35,
+                 "fill_fraction", self.fill_fraction, "(0, 0.35]")
+        _require(_finite(self.ke_threshold_factor) and self.ke_threshold_factor > 0,
+                 "ke_threshold_factor", self.ke_threshold_factor, "> 0")
+        _require(_finite(self.max_settle_time) and self.max_settle_time > 0,
+                 "max_settle_time", self.max_settle_time, "> 0 s")
+        _require(isinstance(self.check_every, (int, np.integer)) and self.check_every >= 1,
+                 "check_every", self.check_every, "an integer >= 1")
+
+
+@dataclasses.dataclass
+class SettledBed:
+    """A settled bed on the host: particle arrays ordered by particle_id, plus provenance."""
+
+    particles: dict[str, np.ndarray]
+    spec: BedSpec
+    key: str
+    model_json: str
+    info: dict[str, Any]
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.particles["position"].shape[0])
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return math.isfinite(float(x))
+    except (TypeError, ValueError):
+        return False
+
+
+def _require(ok: bool, name: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"BedSpec.{name} = {value!r} is invalid: allowed {allowed}")
+
+
+# --------------------------------------------------------------------------------------------
+# 1. Fill
+
+
+def sample_radii(spec: BedSpec) -> np.ndarray:
+    """Radii uniform in radius * (1 +- polydispersity), from the spec's seed (first RNG draw)."""
+    rng = np.random.default_rng(spec.seed)
+    return spec.radius * (1.0 + spec.polydispersity * rng.uniform(-1.0, 1.0, spec.n_particles))
+
+
+def fill_box(lower, upper, spec: BedSpec, *, max_rounds: int = 10_000) -> tuple[np.ndarray, np.ndarray]:
+    """Random non-overlapping spheres in the box [lower, upper], from the floor up.
+
+    Returns ``(positions (N,3) f64, radii (N,) f64)``, rows in the order placed (sorted by
+    nothing in particular: the RSA draws are uniform in the column). The column height is
+    ``sum(4/3 pi r^3) / (fill_fraction * footprint area)``, grown by 5 % whenever 8 rounds of
+    candidates were not enough (RSA's acceptance falls as it nears jamming). Raises ValueError
+    when the box is too narrow for one sphere or too low for the column.
+    """
+    lower = np.asarray(lower, dtype=np.float64)
+    upper = np.asarray(upper, dtype=np.float64)
+    n = spec.n_particles
+    rng = np.random.default_rng(spec.seed)
+    radii = spec.radius * (1.0 + spec.polydispersity * rng.uniform(-1.0, 1.0, n))
+    r_max = spec.radius * (1.0 + spec.polydispersity)
+    extent = upper - lower
+    if np.any(extent[:2] <= 2.0 * r_max) or extent[2] <= 2.0 * r_max:
+        raise ValueError(f"container extent {extent.tolist()} m is too small for spheres of "
+                         f"radius up to {r_max:g} m")
+    area = float(extent[0] * extent[1])
+    column = float(np.sum(4.0 / 3.0 * np.pi * radii**3) / (spec.fill_fraction * area))
+    lo = lower + r_max
+    hi = np.array([upper[0] - r_max, upper[1] - r_max, lower[2] + max(column, 2.0 * r_max) - r_max])
+    placed = np.empty((0, 3))
+    # Two spheres overlap when their centres are closer than the sum of their radii; using
+    # 2 r_max is conservative (never accepts an overlap) and keeps one query radius.
+    clearance = 2.0 * r_max
+    for round_index in range(1, max_rounds + 1):
+        missing = n - len(placed)
+        if missing == 0:
+            break
+        candidates = rng.uniform(lo, hi, size=(max(4 * missing, 256), 3))
+        if len(placed):
+            dist, _ = cKDTree(placed).query(candidates, k=1, distance_upper_bound=clearance)
+            candidates = candidates[dist >= clearance]
+        if len(candidates) > 1:
+            pairs = cKDTree(candidates).query_pairs(clearance, output_type="ndarray")
+            keep = np.ones(len(candidates), dtype=bool)
+            keep[pairs.max(axis=1)] = False  # of each clashing pair keep the earlier draw
+            candidates = candidates[keep]
+        placed = np.vstack([placed, candidates[:missing]])
+        if round_index % 8 == 0:
+            hi[2] += 0.05 * column
+        if hi[2] + r_max > upper[2]:
+            raise ValueError(
+                f"container height {extent[2]:g} m is too low for a loose fill of {n} spheres "
+                f"(needs more than {hi[2] + r_max - lower[2]:.4g} m at fill_fraction "
+                f"{spec.fill_fraction}); raise the container's upper z")
+    else:  # pragma: no cover - only with absurd max_rounds
+        raise RuntimeError(f"fill_box placed {len(placed)} of {n} spheres in {max_rounds} rounds")
+    return placed, radii
+
+
+def fill_height(spec: BedSpec, footprint_area: float, packing: float = 0.60) -> float:
+    """Expected settled bed height [m] of ``spec`` over ``footprint_area`` [m^2]."""
+    volume = spec.n_particles * 4.0 / 3.0 * np.pi * spec.radius**3 * (1.0 + spec.polydispersity**2)
+    return volume / (packing * footprint_area)
+
+
+def particles_for_height(height: float, footprint_area: float, radius: float,
+                         packing: float = 0.60) -> int:
+    """Number of spheres of mean radius ``radius`` that settle to about ``height`` [m]."""
+    return int(round(packing * footprint_area * height / (4.0 / 3.0 * np.pi * radius**3)))
+
+
+def check_inside(positions: np.ndarray, radii: np.ndarray, lower, upper, *, open_top: bool = True,
+                 tolerance: float = 0.5, what: str = "particles") -> None:
+    """Raise ValueError naming the first particle whose sphere is outside the box.
+
+    A sphere may poke into a wall by up to ``tolerance`` times its radius (settled beds press
+    slightly into the walls); with ``open_top`` the upper z bound is not checked.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 3 or radii.shape != (positions.shape[0],):
+        raise ValueError(f"{what}: position must be (N,3) and radius (N,), got "
+                         f"{positions.shape} and {radii.shape}")
+    if not np.all(np.isfinite(positions)):
+        bad = int(np.argwhere(~np.isfinite(positions))[0, 0])
+        raise ValueError(f"{what}: particle {bad} has a non-finite position {positions[bad].tolist()}")
+    if not np.all(np.isfinite(radii)) or np.any(radii <= 0):
+        bad = int(np.argwhere(~(np.isfinite(radii) & (radii > 0)))[0, 0])
+        raise ValueError(f"{what}: particle {bad} has radius {radii[bad]!r}; allowed > 0 m")
+    slack = (1.0 - tolerance) * radii[:, None]
+    lo_ok = positions >= np.asarray(lower)[None, :] + slack
+    hi_ok = positions <= np.asarray(upper)[None, :] - slack
+    if open_top:
+        hi_ok[:, 2] = True
+    ok = np.all(lo_ok & hi_ok, axis=1)
+    if not np.all(ok):
+        bad = int(np.argmin(ok))
+        raise ValueError(
+            f"{what}: particle {bad} at {positions[bad].tolist()} m (radius {radii[bad]:g} m) is "
+            f"outside the container [{list(map(float, lower))}, {list(map(float, upper))}] m")
+
+
+# --------------------------------------------------------------------------------------------
+# 3. Packing fraction
+
+
+def packing_fraction(positions, radii, lower, upper, *, wall_margin: float | None = None,
+                     surface_margin: float | None = None, spacing: float | None = None) -> dict:
+    """Solid fraction of a bed away from the side walls, the floor and the free surface.
+
+    Margins and the sampling spacing default to 2 d, 3 d and d/10 (d the mean diameter).
+    Returns ``{"packing_fraction", "surface_height", "region_lower", "region_upper",
+    "n_samples"}``; raises ValueError when the bed is too small for the margins.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    lower = np.asarray(lower, dtype=np.float64)
+    upper = np.asarray(upper, dtype=np.float64)
+    d = 2.0 * float(np.mean(radii))
+    wall_margin = 2.0 * d if wall_margin is None else wall_margin
+    surface_margin = 3.0 * d if surface_margin is None else surface_margin
+    spacing = d / 10.0 if spacing is None else spacing
+    surface = surface_height(positions, radii, lower, upper)
+    region_lo = np.array([lower[0] + wall_margin, lower[1] + wall_margin, lower[2] + wall_margin])
+    region_hi = np.array([upper[0] - wall_margin, upper[1] - wall_margin, surface - surface_margin])
+    if np.any(region_hi - region_lo < 2 * spacing):
+        raise ValueError(
+            f"bed too small to measure a packing fraction: measurement box {region_lo.tolist()} - "
+            f"{region_hi.tolist()} m is empty (surface at {surface:.4g} m, margins "
+            f"{wall_margin:.3g} m from walls, {surface_margin:.3g} m below the surface)")
+    axes = [np.arange(a + spacing / 2, b, spacing) for a, b in zip(region_lo, region_hi)]
+    tree = cKDTree(positions)
+    r_max = float(radii.max())
+    inside_count = 0
+    n_samples = 0
+    # Slab by slab along x to bound memory.
+    gy, gz = np.meshgrid(axes[1], axes[2], indexing="ij")
+    gy, gz = gy.ravel(), gz.ravel()
+    for x in axes[0]:
+        pts = np.column_stack([np.full_like(gy, x), gy, gz])
+        dist, idx = tree.query(pts, k=4, distance_upper_bound=r_max)
+        valid = np.isfinite(dist)
+        idx_safe = np.where(valid, idx, 0)
+        inside = np.any(valid & (dist < radii[idx_safe]), axis=1)
+        inside_count += int(inside.sum())
+        n_samples += len(pts)
+    return {
+        "packing_fraction": inside_count / n_samples,
+        "surface_height": float(surface),
+        "region_lower": region_lo.tolist(),
+        "region_upper": region_hi.tolist(),
+        "n_samples": n_samples,
+    }
+
+
+def surface_height(positions, radii, lower, upper, column: float | None = None) -> float:
+    """Free-surface height [m]: median over 2d x 2d columns of the highest sphere top."""
+    positions = np.asarray(positions, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    column = 4.0 * float(np.mean(radii)) if column is None else column
+    nx = max(1, int((upper[0] - lower[0]) // column))
+    ny = max(1, int((upper[1] - lower[1]) // column))
+    ix = np.clip(((positions[:, 0] - lower[0]) / (upper[0] - lower[0]) * nx).astype(int), 0, nx - 1)
+    iy = np.clip(((positions[:, 1] - lower[1]) / (upper[1] - lower[1]) * ny).astype(int), 0, ny - 1)
+    tops = np.full(nx * ny, -np.inf)
+    np.maximum.at(tops, ix * ny + iy, positions[:, 2] + radii)
+    tops = tops[np.isfinite(tops)]
+    return float(np.median(tops))
+
+
+# --------------------------------------------------------------------------------------------
+# 4. Bed files and the cache
+
+
+def flatten_attrs(plain: Any, prefix: str) -> dict[str, Any]:
+    """Flatten nested plain data (from :func:`dem.io.to_plain`) to ``prefix.a.b`` -> scalar."""
+    out: dict[str, Any] = {}
+    if isinstance(plain, dict):
+        for k, v in plain.items():
+            if k == "__type__":
+                continue
+            out.update(flatten_attrs(v, f"{prefix}.{k}"))
+    elif isinstance(plain, list):
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in plain) and plain:
+            out[prefix] = np.asarray(plain, dtype=np.float64)
+        else:
+            out[prefix] = json.dumps(plain)
+    elif plain is None:
+        out[prefix] = "None"
+    else:
+        out[prefix] = plain
+    return out
+
+
+def save_bed(path: str | os.PathLike, bed: SettledBed) -> Path:
+    """Write ``bed`` to ``path`` atomically (format in the module docstring)."""
+    path = Path(path)
+    ensure_writable_dir(path.parent, what="bed directory")
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = BED_FORMAT
+            f.attrs["format_version"] = BED_FORMAT_VERSION
+            f.attrs["key"] = bed.key
+            f.attrs["spec"] = canonical_json(bed.spec)
+            f.attrs["model"] = bed.model_json
+            f.attrs["n_particles"] = bed.n_particles
+            f.attrs["created_utc"] = datetime.datetime.now(datetime.timezone.utc).isoformat()
+            f.attrs["conventions"] = BED_CONVENTIONS
+            for name, value in flatten_attrs(json.loads(bed.model_json), "model").items():
+                f.attrs[name] = value
+            for name, value in bed.info.items():
+                f.attrs[name] = value
+            group = f.create_group("particles")
+            for name, array in bed.particles.items():
+                ds = group.create_dataset(name, data=np.asarray(array))
+                ds.attrs["units"] = PARTICLE_UNITS.get(name, "")
+    return path
+
+
+REQUIRED_PARTICLE_FIELDS = ("position", "velocity", "angular_velocity", "radius")
+
+
+def load_bed(path: str | os.PathLike, *, model_json: str | None = None,
+             spec: BedSpec | None = None, container: tuple | None = None) -> SettledBed:
+    """Read and check a bed file; raise :class:`BedFileError` on any problem.
+
+    ``model_json`` / ``spec``: when given, the file must have been settled with exactly these
+    (canonical JSON compared). ``container``: ``(lower, upper, open_top)``; when given every
+    sphere must lie inside it.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BedFileError(f"bed file {str(path)!r} does not exist")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise BedFileError(f"bed file {str(path)!r} is not a readable HDF5 file ({exc})") from exc
+    with f:
+        fmt = _attr_str(f.attrs.get("format"))
+        if fmt != BED_FORMAT:
+            raise BedFileError(f"{str(path)!r} is not a sandswim bed file (format attribute "
+                               f"{fmt!r}, expected {BED_FORMAT!r})")
+        version = int(f.attrs.get("format_version", -1))
+        if version != BED_FORMAT_VERSION:
+            raise BedFileError(f"bed file {str(path)!r} has format_version {version}; this code "
+                               f"reads version {BED_FORMAT_VERSION}")
+        stored_model = _attr_str(f.attrs.get("model"))
+        stored_spec = _attr_str(f.attrs.get("spec"))
+        if model_json is not None and stored_model != model_json:
+            raise BedFileError(f"bed file {str(path)!r} was settled with other model parameters: "
+                               + _describe_difference(stored_model, model_json))
+        if spec is not None and stored_spec != canonical_json(spec):
+            raise BedFileError(f"bed file {str(path)!r} was made from another bed spec: "
+                               + _describe_difference(stored_spec, canonical_json(spec)))
+        if "particles" not in f or not isinstance(f["particles"], h5py.Group):
+            raise BedFileError(f"bed file {str(path)!r} has no /particles group")
+        try:
+            particles = {name: ds[()] for name, ds in f["particles"].items()}
+        except OSError as exc:
+            raise BedFileError(f"bed file {str(path)!r} is corrupt: {exc}") from exc
+        attrs = {k: _plain_attr(v) for k, v in f.attrs.items()}
+    n = int(attrs.get("n_particles", -1))
+    for name in REQUIRED_PARTICLE_FIELDS:
+        if name not in particles:
+            raise BedFileError(f"bed file {str(path)!r} lacks /particles/{name}")
+    for name, array in particles.items():
+        if array.shape[:1] != (n,):
+            raise BedFileError(f"bed file {str(path)!r}: /particles/{name} has shape {array.shape}, "
+                               f"expected ({n}, ...) for n_particles = {n}")
+        if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+            raise BedFileError(f"bed file {str(path)!r}: /particles/{name} has non-finite values")
+    for name in ("position", "velocity", "angular_velocity"):
+        if particles[name].shape != (n, 3):
+            raise BedFileError(f"bed file {str(path)!r}: /particles/{name} has shape "
+                               f"{particles[name].shape}, expected ({n}, 3)")
+    if container is not None:
+        lower, upper, open_top = container
+        try:
+            check_inside(particles["position"], particles["radius"], lower, upper,
+                         open_top=open_top, what=f"bed file {str(path)!r}")
+        except ValueError as exc:
+            raise BedFileError(str(exc)) from exc
+    try:
+        spec_obj = BedSpec(**{k: v for k, v in json.loads(stored_spec).items() if k != "__type__"})
+    except (TypeError, ValueError) as exc:
+        raise BedFileError(f"bed file {str(path)!r} has an unreadable spec attribute: {exc}") from exc
+    info_keys = ("settle_steps", "settle_time", "kinetic_energy_per_particle", "packing_fraction",
+                 "surface_height", "fill_top")
+    info = {k: attrs[k] for k in info_keys if k in attrs}
+    return SettledBed(particles=particles, spec=spec_obj, key=str(attrs.get("key", "")),
+                      model_json=stored_model, info=info)
+
+
+def _attr_str(value: Any) -> str | None:
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    return None if value is None else str(value)
+
+
+def _plain_attr(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _describe_difference(stored: str | None, wanted: str) -> str:
+    try:
+        a = flatten_attrs(json.loads(stored or "{}"), "")
+        b = flatten_attrs(json.loads(wanted), "")
+    except json.JSONDecodeError:
+        return "stored parameters are unreadable"
+    diffs = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key, "<missing>"), b.get(key, "<missing>")
+        if not np.array_equal(np.asarray(va, dtype=object), np.asarray(vb, dtype=object)):
+            diffs.append(f"{key.lstrip('.')}: file {va!r}, wanted {vb!r}")
+    return "; ".join(diffs[:6]) + (" ..." if len(diffs) > 6 else "") if diffs else "(no field differs?)"
+
+
+def default_cache_dir() -> Path:
+    """``$SANDSWIM_CACHE/beds`` if set, else ``~/.cache/sandswim/beds``."""
+    root = os.environ.get("SANDSWIM_CACHE")
+    return (Path(root).expanduser() if root else Path.home() / ".cache" / "sandswim") / "beds"
+
+
+def bed_key(spec: BedSpec, model_json: str) -> str:
+    """Cache key: hash of the spec, the settling model and the bed algorithm version."""
+    return stable_hash({"spec": spec, "model": json.loads(model_json),
+                        "algorithm": BED_ALGORITHM_VERSION}, length=20)
+
+
+class BedCache:
+    """A directory of settled beds, ``<key>.h5``; safe for several processes at once."""
+
+    def __init__(self, directory: str | os.PathLike | None = None):
+        self.directory = ensure_writable_dir(default_cache_dir() if directory is None else directory,
+                                             what="bed cache directory")
+
+    def path(self, key: str) -> Path:
+        return self.directory / f"{key}.h5"
+
+    @contextlib.contextmanager
+    def lock(self, key: str) -> Iterator[None]:
+        """Exclusive per-key lock: a second process builds nothing while the first settles."""
+        lock_path = self.directory / f"{key}.lock"
+        with open(lock_path, "a") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+    def get_or_build(self, key: str, build: Callable[[], SettledBed], *,
+                     model_json: str, spec: BedSpec) -> tuple[SettledBed, bool]:
+        """Return ``(bed, from_cache)``: the cached bed for ``key`` or ``build()``'s, stored.
+
+        A cached file that fails to load (corrupt, other format) is rebuilt and replaced.
+        """
+        with self.lock(key):
+            path = self.path(key)
+            if path.exists():
+                try:
+                    return load_bed(path, model_json=model_json, spec=spec), True
+                except BedFileError:
+                    pass  # corrupt or stale entry: rebuild below, replacing it atomically
+            bed = build()
+            save_bed(path, bed)
+            return bed, False

@@ -1,0 +1,99 @@
+"""The run loop: triggers, observers, checkpoints, resume, blow-ups (numpy fake engine, no Taichi)."""
+
+import numpy as np
+import pytest
+
+from dem.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from dem.io import OutputPathError
+from dem.simulation import BlowUpError, Periodic, Simulation
+from dem_fakes import FakeEngine, FakeState
+
+
+class Recorder:
+    def __init__(self, every, phase=0):
+        self.trigger = Periodic(every, phase)
+        self.steps = []
+
+    def observe(self, sim):
+        self.steps.append(sim.step)
+
+
+def test_periodic_trigger():
+    t = Periodic(5, 2)
+    assert [s for s in range(20) if t.fires(s)] == [2, 7, 12, 17]
+    assert t.next_step(0) == 2 and t.next_step(2) == 7 and t.next_step(6) == 7 and t.next_step(7) == 12
+    with pytest.raises(ValueError, match="every"):
+        Periodic(0)
+
+
+def test_observers_fire_on_their_steps_and_engine_runs_in_chunks():
+    engine = FakeEngine()
+    rec3, rec10 = Recorder(3), Recorder(10, 5)
+    sim = Simulation(engine, FakeState(10), observers=[rec3, rec10], health_every=50, progress=None)
+    sim.run(31)
+    assert rec3.steps == list(range(0, 32, 3))
+    assert rec10.steps == [5, 15, 25]
+    assert sum(engine.steps_called) == 31 and sim.step == 31
+    assert max(engine.steps_called) <= 3  # no Python work between events, but no step skipped
+
+
+def test_split_run_equals_unsplit_run_bitwise(tmp_path):
+    ref = FakeState(20)
+    Simulation(FakeEngine(), ref, progress=None).run(100)
+
+    state = FakeState(20)
+    sim = Simulation(FakeEngine(), state, checkpoint_path=tmp_path / "c.h5", checkpoint_every=40,
+                     progress=None, extra_state=lambda: {"phase": 0.25, "momentum": np.arange(3.0)})
+    sim.run(60)
+    assert sim.last_checkpoint_step == 60  # end of run writes one
+    sim2, extra = Simulation.from_checkpoint(FakeEngine(), FakeState(20, seed=9), tmp_path / "c.h5",
+                                             progress=None)
+    assert sim2.step == 60 and extra["phase"] == 0.25
+    np.testing.assert_array_equal(extra["momentum"], np.arange(3.0))
+    sim2.run(40)
+    for name, value in ref.to_numpy().items():
+        assert np.array_equal(value, sim2.state.to_numpy()[name]), name
+
+
+def test_blow_up_names_step_and_particle_and_keeps_last_good_checkpoint(tmp_path):
+    engine = FakeEngine(blow_up_at=57)
+    state = FakeState(10)
+    sim = Simulation(engine, state, checkpoint_path=tmp_path / "c.h5", checkpoint_every=20,
+                     health_every=10, progress=None)
+    with pytest.raises(BlowUpError) as info:
+        sim.run(100)
+    err = info.value
+    assert err.step == 60 and err.last_good_step == 50 and err.checkpoint_step == 40
+    assert err.particle_id == int(state.particle_id[3]) or "particle" in str(err)
+    assert "step 60" in str(err) and f"particle {err.particle_id}" in str(err)
+    assert read_checkpoint(tmp_path / "c.h5").step == 40
+    assert np.all(np.isfinite(read_checkpoint(tmp_path / "c.h5").state["position"]))
+
+
+def test_unwritable_checkpoint_directory_fails_before_running(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    engine = FakeEngine()
+    with pytest.raises(OutputPathError, match="checkpoint"):
+        Simulation(engine, FakeState(3), checkpoint_path=blocker / "sub" / "c.h5", progress=None)
+    assert engine.steps_called == []
+
+
+def test_checkpoint_extra_state_round_trip_and_errors(tmp_path):
+    extra = {"a": 1, "b": 2.5, "flag": True, "name": "gait", "arr": np.eye(3),
+             "robot": {"momentum": np.array([1.0, 2.0, 3.0]), "phase": 0.5}}
+    path = write_checkpoint(tmp_path / "x.h5", {"p": np.arange(4.0), "s": np.int64(3)}, step=7,
+                            time=0.07, model_json="{}", extra_state=extra)
+    cp = read_checkpoint(path)
+    assert cp.step == 7 and cp.time == 0.07 and cp.state["s"] == 3
+    assert cp.extra_state["a"] == 1 and cp.extra_state["b"] == 2.5 and cp.extra_state["flag"] is True
+    assert cp.extra_state["name"] == "gait" and cp.extra_state["robot"]["phase"] == 0.5
+    np.testing.assert_array_equal(cp.extra_state["robot"]["momentum"], [1.0, 2.0, 3.0])
+    with pytest.raises(CheckpointError, match="other model"):
+        read_checkpoint(path, model_json='{"x":1}')
+    with pytest.raises(ValueError, match="unsupported type"):
+        write_checkpoint(tmp_path / "y.h5", {}, step=0, time=0.0, extra_state={"f": object()})
+    (tmp_path / "bad.h5").write_bytes(b"not hdf5")
+    with pytest.raises(CheckpointError, match="not a readable HDF5"):
+        read_checkpoint(tmp_path / "bad.h5")
+    assert not list(tmp_path.glob(".*.tmp"))  # failed writes leave no temporary files
