@@ -1,0 +1,229 @@
+"""Force and torque balance of the three-link swimmer under a resistive force law, batched.
+
+For shapes alpha (M, 2), shape velocities alpha_dot (M, 2) and body velocities xi (M, 3) (middle-link frame,
+REFERENCE.md section 2), each link i moves rigidly: its midpoint velocity is
+    v_i = (xi_x - xi_theta y_i, xi_y + xi_theta x_i) + (d p_i / d alpha) alpha_dot
+and its angular rate omega_i = xi_theta + d phi_i/dt, with phi = (-alpha1, 0, alpha2). Along the link the element
+velocity is v_t = a (constant) and v_n = b + omega_i s, s in [-L/2, L/2], with (a, b) = v_i in the link's axes.
+The medium's force on the link is the integral of the law over s: exactly where the law has a closed form
+(viscous, Maladen) and otherwise by composite midpoint quadrature with ``elements_per_link`` elements. A
+rate-independent law's force does not vanish as v -> 0, so a link at rest can resist a range of forces, like
+static friction, and the balance is set-valued there; the law is regularised at element speeds below
+eps = regularisation * |alpha_dot| * (1 BL), which keeps it smooth and rate-independent (eps scales with alpha_dot). The swimmer is free and inertia-less: the total
+force and torque about the body origin vanish, F(xi; alpha, alpha_dot) = 0, three equations for xi.
+
+``solve_body_velocity`` solves them for all points at once by damped Newton iterations (finite-difference
+Jacobian, backtracking, a trust region of the order of the link speeds), starting from the viscous solution;
+the rare points left over get a point-by-point Powell hybrid solve from several guesses; whatever still fails is
+reported (mask and residuals), never hidden.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import root
+
+from swimmer.geometry import link_angle_rates, link_angles, link_midpoint_jacobian, link_midpoints
+
+from .laws import ForceLaw, Viscous
+
+BODY_LINK_LENGTH = 1.0 / 3.0  # links in body lengths
+
+
+@dataclass(frozen=True)
+class Quadrature:
+    """How the law is integrated along a link: 'exact' (closed form where available) or 'midpoint'."""
+
+    method: str = "exact"
+    elements_per_link: int = 400
+    regularisation: float = 1e-5  # eps relative to |alpha_dot| times one body length
+
+    def __post_init__(self):
+        if self.method not in ("exact", "midpoint"):
+            raise ValueError(f"quadrature method must be 'exact' or 'midpoint', got {self.method!r}")
+        if self.elements_per_link < 1:
+            raise ValueError("quadrature elements_per_link must be >= 1")
+        if not self.regularisation >= 0:
+            raise ValueError("quadrature regularisation must be >= 0")
+
+
+def link_motion(alpha, alpha_dot, xi, link_length=BODY_LINK_LENGTH):
+    """Per link: midpoint (M,3,2), tangent (M,3,2), (a, b) midpoint velocity in link axes, omega (M,3)."""
+    mid = link_midpoints(alpha, link_length)
+    phi = link_angles(alpha)
+    t = np.stack([np.cos(phi), np.sin(phi)], -1)
+    n = np.stack([-t[..., 1], t[..., 0]], -1)
+    shape_vel = np.einsum("...ijk,...k->...ij", link_midpoint_jacobian(alpha, link_length), alpha_dot)
+    xi = np.asarray(xi, float)
+    vx = xi[..., None, 0] - xi[..., None, 2] * mid[..., 1] + shape_vel[..., 0]
+    vy = xi[..., None, 1] + xi[..., None, 2] * mid[..., 0] + shape_vel[..., 1]
+    a = vx * t[..., 0] + vy * t[..., 1]
+    b = vx * n[..., 0] + vy * n[..., 1]
+    omega = xi[..., None, 2] + link_angle_rates(alpha_dot)
+    return mid, t, n, a, b, omega
+
+
+def regularisation_speed(alpha_dot, quadrature, link_length=BODY_LINK_LENGTH):
+    """eps per body, shape (M, 1): the regularisation times |alpha_dot| times one body length."""
+    return quadrature.regularisation * np.linalg.norm(alpha_dot, axis=-1, keepdims=True) * 3 * link_length
+
+
+def link_wrenches(law: ForceLaw, alpha, alpha_dot, xi, quadrature=Quadrature(), link_length=BODY_LINK_LENGTH):
+    """Force (x, y) and torque about each link's midpoint, body frame, shape (M, 3 links, 3)."""
+    mid, t, n, a, b, omega = link_motion(alpha, alpha_dot, xi, link_length)
+    eps = regularisation_speed(np.asarray(alpha_dot, float), quadrature, link_length)
+    exact = law.link_resultant(a, b, omega, link_length, eps) if quadrature.method == "exact" else None
+    if exact is None:
+        F_t, F_n, tau = _midpoint_resultant(law, a, b, omega, link_length, quadrature.elements_per_link, eps)
+    else:
+        F_t, F_n, tau = exact
+    fx = F_t * t[..., 0] + F_n * n[..., 0]
+    fy = F_t * t[..., 1] + F_n * n[..., 1]
+    return np.stack([fx, fy, tau], -1)
+
+
+def _midpoint_resultant(law, a, b, omega, length, n_el, eps):
+    s = (np.arange(n_el) + 0.5) / n_el * length - 0.5 * length
+    out_t = np.empty_like(a)
+    out_n = np.empty_like(a)
+    out_tau = np.empty_like(a)
+    flat = [x.reshape(-1, 3) for x in (a, b, omega, np.broadcast_to(eps, a.shape))]
+    chunk = max(1, 2_000_000 // (3 * n_el))  # bound the temporary arrays
+    for start in range(0, flat[0].shape[0], chunk):
+        sl = slice(start, start + chunk)
+        fa, fb, fw, fe = (x[sl][..., None] for x in flat)
+        f_t, f_n = law.force_per_length(fa + 0 * s, fb + fw * s, fe)
+        w = length / n_el
+        out_t.reshape(-1, 3)[sl] = f_t.sum(-1) * w
+        out_n.reshape(-1, 3)[sl] = f_n.sum(-1) * w
+        out_tau.reshape(-1, 3)[sl] = (f_n * s).sum(-1) * w
+    return out_t, out_n, out_tau
+
+
+def body_wrench(law, alpha, alpha_dot, xi, quadrature=Quadrature(), link_length=BODY_LINK_LENGTH):
+    """Total force (x, y) and torque about the body origin, body frame, shape (M, 3)."""
+    w = link_wrenches(law, alpha, alpha_dot, xi, quadrature, link_length)
+    mid = link_midpoints(alpha, link_length)
+    torque = w[..., 2] + mid[..., 0] * w[..., 1] - mid[..., 1] * w[..., 0]
+    return np.stack([w[..., 0].sum(-1), w[..., 1].sum(-1), torque.sum(-1)], -1)
+
+
+def viscous_body_velocity(alpha, alpha_dot, drag_ratio=2.0, link_length=BODY_LINK_LENGTH):
+    """Exact solution for the linear viscous law: xi = -Omega_xi^-1 Omega_alpha alpha_dot."""
+    A = viscous_connection(alpha, drag_ratio, link_length)
+    return np.einsum("...ij,...j->...i", A, alpha_dot)
+
+
+def viscous_connection(alpha, drag_ratio=2.0, link_length=BODY_LINK_LENGTH):
+    """A(alpha) = -Omega_xi^-1 Omega_alpha for the viscous law, shape (..., 3, 2); exact (linear law)."""
+    law = Viscous(drag_ratio=drag_ratio)
+    alpha = np.asarray(alpha, float)
+    zeros2 = np.zeros(alpha.shape[:-1] + (2,))
+    zeros3 = np.zeros(alpha.shape[:-1] + (3,))
+    eye3, eye2 = np.eye(3), np.eye(2)
+    omega_xi = np.stack([body_wrench(law, alpha, zeros2, zeros3 + eye3[k], link_length=link_length)
+                         for k in range(3)], -1)
+    omega_alpha = np.stack([body_wrench(law, alpha, zeros2 + eye2[k], zeros3, link_length=link_length)
+                            for k in range(2)], -1)
+    return -np.linalg.solve(omega_xi, omega_alpha)
+
+
+@dataclass
+class Solution:
+    xi: np.ndarray  # (M, 3)
+    residual: np.ndarray  # (M,) |F| relative to the law's force scale times a body length
+    converged: np.ndarray  # (M,) bool
+    iterations: int
+
+    @property
+    def n_failed(self) -> int:
+        return int(np.count_nonzero(~self.converged))
+
+
+def solve_body_velocity(law: ForceLaw, alpha, alpha_dot, quadrature=Quadrature(), tol=1e-10, max_iter=100,
+                        link_length=BODY_LINK_LENGTH, xi0=None) -> Solution:
+    """Solve force and torque balance for xi at every point (batched damped Newton)."""
+    alpha = np.asarray(alpha, float).reshape(-1, 2)
+    alpha_dot = np.asarray(alpha_dot, float).reshape(-1, 2)
+    alpha, alpha_dot = np.broadcast_arrays(alpha, alpha_dot)
+    speed = np.linalg.norm(alpha_dot, axis=-1)
+    xi_viscous = viscous_body_velocity(alpha, alpha_dot, getattr(law, "drag_ratio", 2.0), link_length)
+    xi = xi_viscous.copy() if xi0 is None else np.array(xi0, float)
+    # Residuals are made dimensionless by the law's force scale times one body length.
+    scale = law.force_scale() * 3 * link_length
+
+    def residual(x, idx):
+        return body_wrench(law, alpha[idx], alpha_dot[idx], x, quadrature, link_length) / scale
+
+    active = np.flatnonzero(speed > 0)
+    r = np.zeros((len(alpha), 3))
+    r[active] = residual(xi[active], active)
+    norm = np.linalg.norm(r, axis=-1)
+    converged = norm <= tol
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        idx = np.flatnonzero(~converged)
+        if idx.size == 0:
+            break
+        x, r_i = xi[idx], r[idx]
+        h = 1e-7 * np.maximum(speed[idx], 1e-12) * link_length
+        jac = np.empty((idx.size, 3, 3))
+        for k in range(3):
+            dx = np.zeros(3)
+            dx[k] = 1.0
+            jac[:, :, k] = (residual(x + h[:, None] * dx, idx) - r_i) / h[:, None]
+        step = _safe_solve(jac, -r_i)
+        # Trust region: a body velocity is of the order of the link speeds, so steps far beyond that are
+        # artefacts of a near-singular Jacobian (a rate-independent law saturates at large |xi|).
+        cap = 0.5 * speed[idx] * link_length
+        step_norm = np.linalg.norm(step, axis=-1)
+        step *= np.minimum(1.0, cap / np.maximum(step_norm, 1e-300))[:, None]
+        # Backtracking: halve the step until the residual falls (up to 12 halvings).
+        t = np.ones(idx.size)
+        best_x, best_r = x.copy(), r_i.copy()
+        best_norm = np.linalg.norm(r_i, axis=-1)
+        pending = np.ones(idx.size, bool)
+        for _ in range(12):
+            trial = x + t[:, None] * step
+            rt = residual(trial[pending], idx[pending])
+            nt = np.linalg.norm(rt, axis=-1)
+            ok = nt < best_norm[pending]
+            sel = np.flatnonzero(pending)[ok]
+            best_x[sel], best_r[sel], best_norm[sel] = trial[pending][ok], rt[ok], nt[ok]
+            pending[np.flatnonzero(pending)[ok]] = False
+            if not pending.any():
+                break
+            t[pending] *= 0.5
+        xi[idx], r[idx] = best_x, best_r
+        converged[idx] = best_norm <= tol
+        stalled = np.flatnonzero(pending)  # no decrease at all: give up on these
+        if stalled.size == idx.size:
+            break
+    norm = np.linalg.norm(r, axis=-1)
+    for i in np.flatnonzero(norm > tol):  # rare: point-by-point Powell hybrid from two starting guesses
+        xi[i], norm[i] = _powell_fallback(lambda x: residual(x[None], [i])[0], xi[i], xi_viscous[i], tol)
+    return Solution(xi=xi, residual=norm, converged=norm <= tol, iterations=iterations)
+
+
+def _powell_fallback(fun, *starts_and_tol):
+    *starts, tol = starts_and_tol
+    best_x, best_n = starts[0], np.linalg.norm(fun(starts[0]))
+    for x0 in (*starts, np.zeros(3)):
+        sol = root(fun, x0, method="hybr", options={"xtol": 1e-13})
+        n = np.linalg.norm(fun(sol.x))
+        if n < best_n:
+            best_x, best_n = sol.x, n
+        if best_n <= tol:
+            break
+    return best_x, best_n
+
+
+def _safe_solve(jac, rhs):
+    det = np.linalg.det(jac)
+    good = np.abs(det) > 1e-300
+    out = np.zeros_like(rhs)
+    if good.any():
+        out[good] = np.linalg.solve(jac[good], rhs[good][..., None])[..., 0]
+    return out
