@@ -532,3 +532,207 @@ class BedCache:
             bed = build()
             save_bed(path, bed)
             return bed, False
+
+
+# --------------------------------------------------------------------------------------------
+# 2. Settle, and the whole pipeline
+
+
+def settling_model_json(model) -> str:
+    """Canonical JSON of the model fields that shape a settled bed (all but the body laws)."""
+    plain = to_plain(model)
+    plain.pop("particle_body", None)
+    return json.dumps(plain, sort_keys=True, separators=(",", ":"))
+
+
+def _container_of(model) -> tuple[np.ndarray, np.ndarray, bool]:
+    c = model.container
+    return np.asarray(c.lower, dtype=np.float64), np.asarray(c.upper, dtype=np.float64), bool(c.open_top)
+
+
+def _gravity_magnitude(model) -> float:
+    g = float(np.linalg.norm(model.gravity))
+    if not g > 0:
+        raise ValueError("settling a bed needs gravity: Model.gravity is zero")
+    return g
+
+
+def fill_particles(model, spec: BedSpec) -> tuple[dict[str, np.ndarray], float]:
+    """The random fill of :func:`fill_box` as particle arrays at rest (ordered by particle_id).
+
+    Returns ``(particles, fill_top)`` with ``fill_top`` the highest sphere top [m].
+    """
+    lower, upper, _ = _container_of(model)
+    positions, radii = fill_box(lower, upper, spec)
+    mass = model.material.density * 4.0 / 3.0 * np.pi * radii**3
+    n = spec.n_particles
+    particles = {
+        "position": positions, "velocity": np.zeros((n, 3)), "angular_velocity": np.zeros((n, 3)),
+        "radius": radii, "mass": mass, "particle_id": np.arange(n, dtype=np.int32),
+    }
+    return particles, float(np.max(positions[:, 2] + radii))
+
+
+def make_engine_and_state(model, particles: Mapping[str, np.ndarray]):
+    """Engine and device state for host particle arrays (needs ``dem.runtime.init`` first)."""
+    from dem.state import ParticleArrays, State
+    from dem.step import Engine
+
+    arrays = ParticleArrays(position=particles["position"], radius=particles["radius"],
+                            mass=particles["mass"], velocity=particles["velocity"],
+                            angular_velocity=particles["angular_velocity"],
+                            particle_id=particles["particle_id"])
+    state = State.from_particles(arrays)
+    engine = Engine(model, n_particles=len(arrays))
+    return engine, state
+
+
+def settle(engine, state, model, spec: BedSpec, fill_top: float,
+           progress: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+    """Step until the bed is at rest (criterion in the module docstring); returns statistics.
+
+    Raises :class:`BedSettleError` when the engine reports a blow-up or the bed is still moving
+    after ``spec.max_settle_time``.
+    """
+    g = _gravity_magnitude(model)
+    dt = float(engine.dt)
+    host = state.to_numpy()
+    radii, mass = host["radius"], host["mass"]
+    threshold = spec.ke_threshold_factor * float(np.mean(mass)) * g * 2.0 * float(np.mean(radii))
+    lower = _container_of(model)[0]
+    min_time = math.sqrt(2.0 * max(fill_top - lower[2], 0.0) / g)
+    max_steps = int(math.ceil(spec.max_settle_time / dt))
+    steps = 0
+    ke = math.inf
+    while steps < max_steps:
+        chunk = min(spec.check_every, max_steps - steps)
+        engine.step(state, chunk)
+        steps += chunk
+        problem = engine.health(state)
+        if problem is not None:
+            raise BedSettleError(f"bed blew up while settling at step {steps}: particle "
+                                 f"{problem[0]}: {problem[1]}")
+        ke = float(engine.kinetic_energy(state)) / spec.n_particles
+        if progress is not None:
+            progress(steps, ke / threshold)
+        if steps * dt >= min_time and ke < threshold:
+            break
+    else:
+        raise BedSettleError(
+            f"bed not settled after max_settle_time = {spec.max_settle_time} s ({steps} steps): "
+            f"kinetic energy per particle {ke:.3g} J, threshold {threshold:.3g} J "
+            f"(ke_threshold_factor {spec.ke_threshold_factor} x m g d); raise max_settle_time")
+    return {"settle_steps": steps, "settle_time": steps * dt,
+            "kinetic_energy_per_particle": ke, "kinetic_energy_threshold": threshold}
+
+
+def settle_bed(model, spec: BedSpec, *, progress: Callable[[int, float], None] | None = None) -> SettledBed:
+    """Fill, settle and measure a bed (no cache). Needs ``dem.runtime.init`` first."""
+    particles, fill_top = fill_particles(model, spec)
+    lower, upper, open_top = _container_of(model)
+    check_inside(particles["position"], particles["radius"], lower, upper, open_top=open_top,
+                 tolerance=0.0, what="bed fill")
+    engine, state = make_engine_and_state(model, particles)
+    info = settle(engine, state, model, spec, fill_top, progress=progress)
+    host = state.to_numpy()
+    order = np.argsort(host["particle_id"], kind="stable")
+    settled = {name: np.ascontiguousarray(np.asarray(host[name])[order])
+               for name in ("position", "velocity", "angular_velocity", "radius", "mass", "particle_id")}
+    check_inside(settled["position"], settled["radius"], lower, upper, open_top=open_top,
+                 what="settled bed")
+    try:
+        pf = packing_fraction(settled["position"], settled["radius"], lower, upper)
+        info["packing_fraction"] = pf["packing_fraction"]
+        info["surface_height"] = pf["surface_height"]
+    except ValueError:  # too small a bed for the margins: store the surface only
+        info["packing_fraction"] = float("nan")
+        info["surface_height"] = surface_height(settled["position"], settled["radius"], lower, upper)
+    info["fill_top"] = fill_top
+    model_json = settling_model_json(model)
+    return SettledBed(particles=settled, spec=spec, key=bed_key(spec, model_json),
+                      model_json=model_json, info=info)
+
+
+def build_bed(model, spec: BedSpec, *, cache: "BedCache | str | os.PathLike | bool | None" = True,
+              progress: Callable[[int, float], None] | None = None) -> tuple[SettledBed, bool]:
+    """A settled bed for ``(model, spec)``: from the cache when there, else settled and stored.
+
+    cache: True -> :func:`default_cache_dir`; a path or :class:`BedCache`; False/None -> no cache.
+    Returns ``(bed, from_cache)``. Needs ``dem.runtime.init`` first when it must settle.
+    """
+    if cache is False or cache is None:
+        return settle_bed(model, spec, progress=progress), False
+    if not isinstance(cache, BedCache):
+        cache = BedCache(None if cache is True else cache)
+    model_json = settling_model_json(model)
+    key = bed_key(spec, model_json)
+    return cache.get_or_build(key, lambda: settle_bed(model, spec, progress=progress),
+                              model_json=model_json, spec=spec)
+
+
+def bed_state_arrays(bed: SettledBed) -> dict[str, np.ndarray]:
+    """The bed's particle arrays (for ``dem.state.ParticleArrays(**...)``)."""
+    return {name: bed.particles[name].copy() for name in
+            ("position", "velocity", "angular_velocity", "radius", "mass", "particle_id")}
+
+
+# --------------------------------------------------------------------------------------------
+# Standard beds and the packing-fraction check of the verification suite
+
+
+def plastic_sphere_model(footprint: tuple[float, float], height: float, *, dt: float = 1e-5,
+                         friction: float = 0.1):
+    """The project's medium (REFERENCE.md section 6): 6 mm-class plastic spheres, E = 5e7 Pa,
+    nu = 0.3, rho = 1060 kg/m^3, e = 0.5, mu_pp = mu_pw = ``friction``, x_gamma_t = 1, in an
+    open box ``footprint`` (x, y) [m] by ``height`` [m] from the origin, gravity 9.81 m/s^2 -z."""
+    from dem.model import Container, ContactLaw, Material, Model
+
+    return Model(material=Material(youngs_modulus=5e7, poisson_ratio=0.3, density=1060.0,
+                                   restitution=0.5),
+                 particle_particle=ContactLaw(friction=friction, x_gamma_t=1.0),
+                 particle_wall=ContactLaw(friction=friction, x_gamma_t=1.0),
+                 container=Container(lower=(0.0, 0.0, 0.0),
+                                     upper=(float(footprint[0]), float(footprint[1]), float(height)),
+                                     open_top=True),
+                 gravity=(0.0, 0.0, -9.81), dt=dt)
+
+
+def footprint_for(n_particles: int, depth: float, radius: float = 0.003,
+                  packing: float = 0.60) -> float:
+    """Side [m] of a square footprint that n_particles fill to ``depth`` [m] at ``packing``."""
+    volume = n_particles * 4.0 / 3.0 * np.pi * radius**3
+    return float(math.sqrt(volume / (packing * depth)))
+
+
+def container_height_for(spec: BedSpec, footprint_area: float, depth: float) -> float:
+    """A container height that holds the loose fill column (with room for RSA's growth)."""
+    column = spec.n_particles * 4.0 / 3.0 * np.pi * spec.radius**3 / (spec.fill_fraction * footprint_area)
+    return float(max(depth, 1.5 * column + 4.0 * spec.radius))
+
+
+PACKING_CHECK_EXPECTED = (0.57, 0.64)
+
+
+def packing_check_bed(n_particles: int = 1500, seed: int = 0):
+    """(model, spec) of the verification bed: 6 mm spheres +-2 %, 12 x 12 diameters footprint."""
+    radius = 0.003
+    side = 12 * 2 * radius
+    spec = BedSpec(n_particles=n_particles, radius=radius, polydispersity=0.02, seed=seed)
+    height = container_height_for(spec, side * side, 0.0)
+    return plastic_sphere_model((side, side), height), spec
+
+
+def check_packing_fraction(n_particles: int = 1500, seed: int = 0, cache: Any = False) -> dict:
+    """Verification check: a settled bed's packing fraction lies in 0.57-0.64 (random loose to
+    random close packing, REFERENCE.md section 6). Settles a fresh ~1500-sphere bed (no cache
+    by default) with the project's medium; initialises the Taichi runtime (CPU) if needed."""
+    from dem import runtime
+
+    if not runtime.is_initialised():
+        runtime.init("cpu")
+    model, spec = packing_check_bed(n_particles, seed)
+    bed, _ = build_bed(model, spec, cache=cache)
+    measured = float(bed.info["packing_fraction"])
+    lo, hi = PACKING_CHECK_EXPECTED
+    return {"name": "bed_packing_fraction", "measured": measured, "expected": f"{lo}-{hi}",
+            "tolerance": 0.0, "unit": "1", "passed": bool(lo <= measured <= hi)}

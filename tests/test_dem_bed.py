@@ -1,0 +1,169 @@
+"""Beds: random fill, packing fraction, bed files and the cache (numpy parts; settling is in
+test_dem_bed_settle below, which needs the engine)."""
+
+import multiprocessing
+import time
+
+import h5py
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from dem import bed as bedmod
+from dem.bed import (BedCache, BedFileError, BedSpec, SettledBed, bed_key, check_inside, fill_box,
+                     load_bed, packing_fraction, save_bed)
+
+
+def test_fill_is_random_non_overlapping_inside_and_seeded():
+    spec = BedSpec(n_particles=3000, radius=0.003, polydispersity=0.02, seed=4)
+    lower, upper = np.zeros(3), np.array([0.08, 0.06, 0.5])
+    pos, rad = fill_box(lower, upper, spec)
+    assert pos.shape == (3000, 3) and rad.shape == (3000,)
+    assert rad.min() >= 0.003 * 0.98 and rad.max() <= 0.003 * 1.02 and np.ptp(rad) > 0.003 * 0.03
+    pairs = cKDTree(pos).query_pairs(2 * rad.max(), output_type="ndarray")
+    gaps = np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1) - rad[pairs].sum(axis=1)
+    assert len(pairs) == 0 or gaps.min() >= 0.0
+    check_inside(pos, rad, lower, upper, open_top=False, tolerance=0.0)
+    again, _ = fill_box(lower, upper, spec)
+    assert np.array_equal(pos, again)
+    other, _ = fill_box(lower, upper, BedSpec(n_particles=3000, radius=0.003, seed=5))
+    assert not np.array_equal(pos, other)
+    # uniform over the footprint: each quadrant holds about a quarter
+    quadrant = (pos[:, 0] > 0.04).astype(int) * 2 + (pos[:, 1] > 0.03)
+    assert np.all(np.abs(np.bincount(quadrant) / 3000 - 0.25) < 0.04)
+
+
+def test_fill_refuses_a_too_low_container():
+    spec = BedSpec(n_particles=2000, radius=0.003)
+    with pytest.raises(ValueError, match="too low"):
+        fill_box(np.zeros(3), np.array([0.05, 0.05, 0.05]), spec)
+
+
+def test_bed_spec_validation_names_the_field():
+    with pytest.raises(ValueError, match="radius"):
+        BedSpec(n_particles=10, radius=-1.0)
+    with pytest.raises(ValueError, match="polydispersity"):
+        BedSpec(n_particles=10, radius=0.003, polydispersity=0.7)
+    with pytest.raises(ValueError, match="n_particles"):
+        BedSpec(n_particles=0, radius=0.003)
+
+
+def test_check_inside_names_the_particle():
+    pos = np.array([[0.5, 0.5, 0.5], [0.5, 1.2, 0.5]])
+    with pytest.raises(ValueError, match="particle 1"):
+        check_inside(pos, np.full(2, 0.01), np.zeros(3), np.ones(3))
+
+
+def _lattice(kind, a, n):
+    base = {"sc": [[0, 0, 0]], "fcc": [[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]}[kind]
+    cells = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    return (cells[:, None, :] + np.array(base)[None]).reshape(-1, 3) * a
+
+
+@pytest.mark.parametrize("kind, radius_over_a, exact", [
+    ("sc", 0.5, np.pi / 6), ("fcc", np.sqrt(2) / 4, np.pi / (3 * np.sqrt(2))), ("sc", 0.4, 4 / 3 * np.pi * 0.4**3)])
+def test_packing_fraction_of_lattices(kind, radius_over_a, exact):
+    a = 0.01
+    pos = _lattice(kind, a, 8) + a * 0.25
+    rad = np.full(len(pos), radius_over_a * a)
+    # margins chosen so that the measurement box spans whole unit cells (4 x 4 x 4)
+    surface = pos[:, 2].max() + rad[0]
+    result = packing_fraction(pos, rad, np.zeros(3), np.full(3, 8 * a), wall_margin=2 * a,
+                              surface_margin=surface - 6 * a, spacing=a / 17.3)
+    assert result["surface_height"] == pytest.approx(surface)
+    assert result["region_upper"][2] - result["region_lower"][2] == pytest.approx(4 * a)
+    assert result["packing_fraction"] == pytest.approx(exact, abs=0.005)
+
+
+def _tiny_bed(n=50, seed=0, model_json='{"m":1}'):
+    rng = np.random.default_rng(seed)
+    spec = BedSpec(n_particles=n, radius=0.003, seed=seed)
+    particles = {"position": rng.uniform(0.01, 0.05, (n, 3)), "velocity": np.zeros((n, 3)),
+                 "angular_velocity": np.zeros((n, 3)), "radius": np.full(n, 0.003),
+                 "mass": np.full(n, 1e-4), "particle_id": np.arange(n, dtype=np.int32)}
+    return SettledBed(particles=particles, spec=spec, key=bed_key(spec, model_json),
+                      model_json=model_json, info={"packing_fraction": 0.6, "settle_steps": 10})
+
+
+def test_bed_file_round_trip_and_attributes(tmp_path):
+    bed = _tiny_bed()
+    path = save_bed(tmp_path / "b.h5", bed)
+    loaded = load_bed(path, model_json=bed.model_json, spec=bed.spec,
+                      container=(np.zeros(3), np.full(3, 0.06), True))
+    for name, value in bed.particles.items():
+        assert np.array_equal(loaded.particles[name], value)
+    assert loaded.spec == bed.spec and loaded.key == bed.key and loaded.info["packing_fraction"] == 0.6
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format"] == "sandswim-dem-bed" and f.attrs["model.m"] == 1
+        assert f["particles/position"].attrs["units"] == "m"
+
+
+def test_bad_bed_files_give_clear_errors(tmp_path):
+    bed = _tiny_bed()
+    path = save_bed(tmp_path / "b.h5", bed)
+    with pytest.raises(BedFileError, match="other model parameters.*m: file 1, wanted 2"):
+        load_bed(path, model_json='{"m":2}')
+    with pytest.raises(BedFileError, match="another bed spec"):
+        load_bed(path, spec=BedSpec(n_particles=50, radius=0.003, seed=1))
+    with pytest.raises(BedFileError, match="outside the container"):
+        load_bed(path, container=(np.zeros(3), np.full(3, 0.03), True))
+    garbage = tmp_path / "g.h5"
+    garbage.write_bytes(b"\x89HDF\r\n\x1a\n" + b"0" * 100)
+    with pytest.raises(BedFileError, match="not a readable HDF5"):
+        load_bed(garbage)
+    truncated = tmp_path / "t.h5"
+    truncated.write_bytes(path.read_bytes()[:1500])
+    with pytest.raises(BedFileError):
+        load_bed(truncated)
+    with h5py.File(path, "a") as f:
+        del f["particles/velocity"]
+    with pytest.raises(BedFileError, match="lacks /particles/velocity"):
+        load_bed(path)
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f.attrs["format"] = "something-else"
+    with pytest.raises(BedFileError, match="not a sandswim bed"):
+        load_bed(tmp_path / "other.h5")
+    with pytest.raises(BedFileError, match="does not exist"):
+        load_bed(tmp_path / "missing.h5")
+
+
+def _build_in_process(directory, marker_dir, index):
+    cache = BedCache(directory)
+    bed = _tiny_bed()
+
+    def build():
+        (marker_dir / f"built-{index}").write_text("x")
+        time.sleep(0.5)
+        return bed
+
+    got, from_cache = cache.get_or_build(bed.key, build, model_json=bed.model_json, spec=bed.spec)
+    assert np.array_equal(got.particles["position"], bed.particles["position"])
+
+
+def test_cache_reuses_beds_and_is_safe_for_two_processes(tmp_path, monkeypatch):
+    markers = tmp_path / "markers"
+    markers.mkdir()
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_build_in_process, args=(tmp_path / "cache", markers, i)) for i in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    assert len(list(markers.iterdir())) == 1  # the second process waited and loaded
+    files = sorted(x.name for x in (tmp_path / "cache").iterdir())
+    assert files == sorted([f"{_tiny_bed().key}.h5", f"{_tiny_bed().key}.lock"])
+    # a corrupt entry is rebuilt, not returned
+    (tmp_path / "cache" / f"{_tiny_bed().key}.h5").write_bytes(b"junk")
+    bed, from_cache = BedCache(tmp_path / "cache").get_or_build(
+        _tiny_bed().key, _tiny_bed, model_json=_tiny_bed().model_json, spec=_tiny_bed().spec)
+    assert not from_cache
+    monkeypatch.setenv("SANDSWIM_CACHE", str(tmp_path / "env"))
+    assert bedmod.default_cache_dir() == tmp_path / "env" / "beds"
+
+
+def test_bed_key_depends_on_spec_and_model():
+    spec = BedSpec(n_particles=10, radius=0.003)
+    assert bed_key(spec, "{}") == bed_key(BedSpec(n_particles=10, radius=0.003), "{}")
+    assert bed_key(spec, "{}") != bed_key(BedSpec(n_particles=10, radius=0.003, seed=1), "{}")
+    assert bed_key(spec, "{}") != bed_key(spec, '{"a":1}')
