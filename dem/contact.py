@@ -1,0 +1,358 @@
+"""Contact laws and contact geometry: small ``ti.func``s, each with a NumPy twin used by the tests.
+
+Forces follow REFERENCE.md section 6 exactly.  Sign conventions: ``n`` is the unit normal pointing from the
+partner (other sphere, wall, body surface) towards the sphere whose force is computed; the overlap
+``delta > 0`` in contact; ``delta_dot = -(v_rel . n) > 0`` while the overlap grows; the force returned acts on
+the sphere.  The total normal force is clamped at zero (never attractive).
+
+Pair symmetry: every function is written so that evaluating the pair (i, j) from j's side gives exactly the
+negated force bit for bit (a - b = -(b - a), products of negated factors are exact), so each particle can sum
+its own contacts without atomics and Newton's third law still holds exactly.
+
+Contact point: for two spheres the middle of the overlap, at distance a_i = R_i - delta/2 from centre i; for a
+wall or a box the point on the rigid surface (distance R - delta from the centre).  The same point is used for
+the sliding velocity (spin included) and for the torques, so friction never does positive work.
+
+Law parameter rows (kernel table, one row per contact kind; built by ``law_row``): see the P_* indices.
+"""
+
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from dem.model import ContactLaw, Material, effective_modulus, effective_shear_modulus, tsuji_alpha
+
+vec3 = ti.types.vector(3, ti.f64)
+mat3 = ti.types.matrix(3, 3, ti.f64)
+
+# Columns of a contact-law row.
+P_NORMAL, P_ESTAR, P_GSTAR, P_ALPHA, P_GK, P_GN, P_TANGENTIAL, P_MU, P_XGT = range(9)
+N_PARAMS = 9
+NORMAL_HERTZ_TSUJI, NORMAL_GOLDMAN = 0, 1
+TANGENTIAL_NOHISTORY, TANGENTIAL_MINDLIN = 0, 1
+
+
+def law_row(law: ContactLaw, material: Material, against: str) -> np.ndarray:
+    """The kernel parameter row of ``law`` for contacts of ``material`` spheres ``against`` 'particle' | 'rigid'."""
+    row = np.zeros(N_PARAMS)
+    row[P_NORMAL] = NORMAL_GOLDMAN if law.normal == "goldman" else NORMAL_HERTZ_TSUJI
+    row[P_ESTAR] = effective_modulus(material, against)
+    row[P_GSTAR] = effective_shear_modulus(material, against)
+    e = material.restitution if law.restitution is None else law.restitution
+    row[P_ALPHA] = tsuji_alpha(e)
+    row[P_GK] = law.goldman_k or 0.0
+    row[P_GN] = law.goldman_gn or 0.0
+    row[P_TANGENTIAL] = TANGENTIAL_MINDLIN if law.tangential == "mindlin" else TANGENTIAL_NOHISTORY
+    row[P_MU] = law.friction
+    row[P_XGT] = law.x_gamma_t
+    return row
+
+
+# ------------------------------------------------------------------------------------------------- normal laws
+@ti.func
+def hertz_tsuji_normal(delta, delta_dot, e_star, r_star, m_star, alpha):
+    """Hertz elastic force with Tsuji damping (REFERENCE.md section 6; Tsuji et al. 1992; LAMMPS
+    ``hertz/material`` + ``damping tsuji``):
+
+        k_n   = 4/3 E* sqrt(R* delta)            (secant stiffness: elastic force / delta)
+        eta_n = alpha(e) sqrt(m* k_n)
+        F_n   = max(0, k_n delta + eta_n delta_dot)
+
+    Returns (F_n, eta_n, contact radius a = sqrt(R* delta))."""
+    a = ti.sqrt(r_star * delta)
+    k_n = (4.0 / 3.0) * e_star * a
+    eta_n = alpha * ti.sqrt(m_star * k_n)
+    return ti.max(k_n * delta + eta_n * delta_dot, 0.0), eta_n, a
+
+
+@ti.func
+def goldman_normal(delta, delta_dot, k, g_n, r_star):
+    """Goldman-lab Hertz form (REFERENCE.md section 6): F_n = max(0, k delta^1.5 + G_n delta_dot delta^0.5).
+
+    Returns (F_n, eta_n = G_n sqrt(delta), contact radius a = sqrt(R* delta))."""
+    s = ti.sqrt(delta)
+    eta_n = g_n * s
+    return ti.max(k * delta * s + eta_n * delta_dot, 0.0), eta_n, ti.sqrt(r_star * delta)
+
+
+@ti.func
+def normal_force(params: ti.template(), row, delta, delta_dot, r_star, m_star):
+    """Dispatch on the row's normal law; returns (F_n >= 0, eta_n, contact radius a)."""
+    f, eta, a = 0.0, 0.0, 0.0
+    if params[row, P_NORMAL] == NORMAL_GOLDMAN:
+        f, eta, a = goldman_normal(delta, delta_dot, params[row, P_GK], params[row, P_GN], r_star)
+    else:
+        f, eta, a = hertz_tsuji_normal(delta, delta_dot, params[row, P_ESTAR], r_star, m_star, params[row, P_ALPHA])
+    return f, eta, a
+
+
+# --------------------------------------------------------------------------------------------- tangential laws
+@ti.func
+def coulomb_nohistory(v_t, f_n, mu, gamma_t):
+    """LAMMPS ``tangential linear_nohistory`` (REFERENCE.md section 6):
+
+        F_t = -min(mu |F_n|, gamma_t |v_t|) v_t / |v_t|,   gamma_t = x_gamma_t eta_n;   F_t = 0 when v_t = 0.
+
+    It cannot stick: a sphere held by friction creeps at |v_t| = |F_t| / gamma_t."""
+    speed = v_t.norm()
+    f_t = vec3(0.0, 0.0, 0.0)
+    if speed > 0.0:
+        f_t = -(ti.min(mu * f_n, gamma_t * speed) / speed) * v_t
+    return f_t
+
+
+@ti.func
+def mindlin_tangential(xi_old, n, v_t, f_n, mu, k_t, gamma_t, dt):
+    """Mindlin-type spring with history capped by Coulomb (LAMMPS ``tangential mindlin`` style):
+
+        xi   = rotate xi_old onto the tangent plane (keeping |xi_old|), then xi += v_t dt
+        F_t* = -k_t xi - gamma_t v_t,          k_t = 8 G* a,  a = sqrt(R* delta)
+        if |F_t*| > mu F_n:  F_t = mu F_n F_t*/|F_t*|,  xi = -(F_t + gamma_t v_t) / k_t   (slip)
+
+    Returns (F_t, xi_new)."""
+    xi = xi_old - xi_old.dot(n) * n
+    old_len = xi_old.norm()
+    new_len = xi.norm()
+    if new_len > 0.0:
+        xi = xi * (old_len / new_len)
+    xi = xi + v_t * dt
+    f_t = -k_t * xi - gamma_t * v_t
+    f_len = f_t.norm()
+    cap = mu * f_n
+    if f_len > cap:
+        f_t = f_t * (cap / f_len)
+        if k_t > 0.0:
+            xi = -(f_t + gamma_t * v_t) / k_t
+        else:
+            xi = vec3(0.0, 0.0, 0.0)
+    return f_t, xi
+
+
+@ti.func
+def contact_force(params: ti.template(), row, n, delta, v_rel, r_star, m_star, xi_old, dt):
+    """Total contact force on the sphere from its normal ``n``, overlap ``delta`` and contact-point velocity
+    ``v_rel`` (sphere minus partner).  Returns (force, F_n, xi_new); xi is only used by the Mindlin law."""
+    v_n = v_rel.dot(n)
+    v_t = v_rel - v_n * n
+    f_n, eta_n, a = normal_force(params, row, delta, -v_n, r_star, m_star)
+    gamma_t = params[row, P_XGT] * eta_n
+    mu = params[row, P_MU]
+    f_t = vec3(0.0, 0.0, 0.0)
+    xi_new = vec3(0.0, 0.0, 0.0)
+    if params[row, P_TANGENTIAL] == TANGENTIAL_MINDLIN:
+        k_t = 8.0 * params[row, P_GSTAR] * a
+        f_t, xi_new = mindlin_tangential(xi_old, n, v_t, f_n, mu, k_t, gamma_t, dt)
+    else:
+        f_t = coulomb_nohistory(v_t, f_n, mu, gamma_t)
+    return f_n * n + f_t, f_n, xi_new
+
+
+# --------------------------------------------------------------------------------------------------- geometry
+@ti.func
+def pair_geometry(xi, xj, ri, rj):
+    """Sphere-sphere: returns (delta = Ri + Rj - |xi - xj|, n = (xi - xj)/|xi - xj|, lever a_i = Ri - delta/2)."""
+    d = xi - xj
+    dist = ti.sqrt(d.dot(d))
+    delta = (ri + rj) - dist
+    n = vec3(0.0, 0.0, 1.0)
+    if dist > 0.0:
+        n = d / dist
+    return delta, n, ri - 0.5 * delta
+
+
+@ti.func
+def pair_force(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, params: ti.template(), row, xi_old, dt):
+    """Force and torque on sphere i from sphere j (zero when apart).  Returns (F, T, delta, xi_new)."""
+    delta, n, a_i = pair_geometry(xi, xj, ri, rj)
+    force = vec3(0.0, 0.0, 0.0)
+    torque = vec3(0.0, 0.0, 0.0)
+    xi_new = vec3(0.0, 0.0, 0.0)
+    if delta > 0.0:
+        a_j = rj - 0.5 * delta
+        arm_i = -(a_i * n)                    # centre i -> contact point
+        arm_j = a_j * n                       # centre j -> contact point
+        v_rel = (vi + wi.cross(arm_i)) - (vj + wj.cross(arm_j))
+        r_star = ri * rj / (ri + rj)
+        m_star = mi * mj / (mi + mj)
+        force, f_n, xi_new = contact_force(params, row, n, delta, v_rel, r_star, m_star, xi_old, dt)
+        torque = arm_i.cross(force)
+    return force, torque, delta, xi_new
+
+
+@ti.func
+def plane_geometry(x, r, point, normal):
+    """Sphere-plane: returns (delta = R - (x - point).normal, n = normal, contact point on the plane)."""
+    s = (x - point).dot(normal)
+    return r - s, normal, x - s * normal
+
+
+@ti.func
+def box_geometry(x, r, centre, rot, half):
+    """Sphere - oriented box (centre, rotation matrix body->world, half extents), via the closest point.
+
+    Outside: q = clamp(p, -h, h) in the box frame, n = (p - q)/|p - q|, delta = R - |p - q|.
+    Centre inside: the nearest face (lowest index on ties), n its outward normal, delta = R + depth.
+    Returns (delta, n world, contact point on the box surface, world)."""
+    p = rot.transpose() @ (x - centre)
+    q = ti.max(ti.min(p, half), -half)
+    d = p - q
+    dist = ti.sqrt(d.dot(d))
+    delta = r - dist
+    n_local = vec3(0.0, 0.0, 1.0)
+    if dist > 0.0:
+        n_local = d / dist
+    else:
+        depth = half - ti.abs(p)
+        k = 0
+        if depth[1] < depth[k]:
+            k = 1
+        if depth[2] < depth[k]:
+            k = 2
+        sign = 1.0
+        if p[k] < 0.0:
+            sign = -1.0
+        n_local = vec3(0.0, 0.0, 0.0)
+        n_local[k] = sign
+        q[k] = sign * half[k]
+        delta = r + depth[k]
+    return delta, rot @ n_local, centre + rot @ q
+
+
+@ti.func
+def rigid_force(x, v, w, r, m, q, n, delta, v_surface, params: ti.template(), row, xi_old, dt):
+    """Force and torque on a sphere touching a rigid surface at point q with normal n, surface velocity
+    v_surface at q (R* = R, m* = m).  Returns (F, T about the sphere centre, xi_new)."""
+    force = vec3(0.0, 0.0, 0.0)
+    torque = vec3(0.0, 0.0, 0.0)
+    xi_new = vec3(0.0, 0.0, 0.0)
+    if delta > 0.0:
+        arm = q - x
+        v_rel = v + w.cross(arm) - v_surface
+        force, f_n, xi_new = contact_force(params, row, n, delta, v_rel, r, m, xi_old, dt)
+        torque = arm.cross(force)
+    return force, torque, xi_new
+
+
+# ------------------------------------------------------------------------------ kernels the tests call directly
+@ti.kernel
+def evaluate_pairs(xi: ti.types.ndarray(dtype=vec3, ndim=1), vi: ti.types.ndarray(dtype=vec3, ndim=1),
+                   wi: ti.types.ndarray(dtype=vec3, ndim=1), ri: ti.types.ndarray(ndim=1),
+                   mi: ti.types.ndarray(ndim=1), xj: ti.types.ndarray(dtype=vec3, ndim=1),
+                   vj: ti.types.ndarray(dtype=vec3, ndim=1), wj: ti.types.ndarray(dtype=vec3, ndim=1),
+                   rj: ti.types.ndarray(ndim=1), mj: ti.types.ndarray(ndim=1), params: ti.types.ndarray(ndim=2),
+                   force: ti.types.ndarray(dtype=vec3, ndim=1), torque: ti.types.ndarray(dtype=vec3, ndim=1)):
+    """Force/torque on i from j for arrays of pairs with law row 0 (no history)."""
+    for k in range(xi.shape[0]):
+        f, t, delta, xn = pair_force(xi[k], vi[k], wi[k], ri[k], mi[k], xj[k], vj[k], wj[k], rj[k], mj[k],
+                                     params, 0, vec3(0.0, 0.0, 0.0), 0.0)
+        force[k] = f
+        torque[k] = t
+
+
+@ti.kernel
+def evaluate_boxes(x: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
+                   centre: ti.types.ndarray(dtype=vec3, ndim=1), rot: ti.types.ndarray(dtype=mat3, ndim=1),
+                   half: ti.types.ndarray(dtype=vec3, ndim=1), delta: ti.types.ndarray(ndim=1),
+                   normal: ti.types.ndarray(dtype=vec3, ndim=1), point: ti.types.ndarray(dtype=vec3, ndim=1)):
+    """Sphere-box geometry for arrays of (sphere, box) pairs."""
+    for k in range(x.shape[0]):
+        d, nn, q = box_geometry(x[k], r[k], centre[k], rot[k], half[k])
+        delta[k] = d
+        normal[k] = nn
+        point[k] = q
+
+
+# ------------------------------------------------------------------------------------------------ NumPy twins
+def tsuji_alpha_np(e):
+    """alpha(e) polynomial (vectorised), 0 at e = 1 exactly."""
+    e = np.asarray(e, dtype=float)
+    a = (1.2728 - 4.2783 * e + 11.087 * e**2 - 22.348 * e**3 + 27.467 * e**4 - 18.022 * e**5 + 4.8218 * e**6)
+    return np.where(e == 1.0, 0.0, a)
+
+
+def hertz_tsuji_normal_np(delta, delta_dot, e_star, r_star, m_star, alpha):
+    """NumPy twin of :func:`hertz_tsuji_normal`: returns (F_n, eta_n)."""
+    k_n = 4.0 / 3.0 * e_star * np.sqrt(r_star * delta)
+    eta_n = alpha * np.sqrt(m_star * k_n)
+    return np.maximum(k_n * delta + eta_n * delta_dot, 0.0), eta_n
+
+
+def goldman_normal_np(delta, delta_dot, k, g_n):
+    """NumPy twin of :func:`goldman_normal`: returns (F_n, eta_n)."""
+    eta_n = g_n * np.sqrt(delta)
+    return np.maximum(k * delta**1.5 + eta_n * delta_dot, 0.0), eta_n
+
+
+def coulomb_nohistory_np(v_t, f_n, mu, gamma_t):
+    """NumPy twin of :func:`coulomb_nohistory` (v_t (..., 3))."""
+    speed = np.linalg.norm(v_t, axis=-1)
+    mag = np.minimum(mu * f_n, gamma_t * speed)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(speed > 0, mag / np.where(speed > 0, speed, 1.0), 0.0)
+    return -scale[..., None] * v_t
+
+
+def pair_force_np(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, row):
+    """NumPy twin of :func:`pair_force` for arrays of pairs, no-history laws: returns (F, T) on i."""
+    d = xi - xj
+    dist = np.linalg.norm(d, axis=-1)
+    delta = ri + rj - dist
+    n = d / dist[:, None]
+    a_i, a_j = ri - delta / 2, rj - delta / 2
+    arm_i = -a_i[:, None] * n
+    v_rel = vi + np.cross(wi, arm_i) - (vj + np.cross(wj, a_j[:, None] * n))
+    v_n = np.sum(v_rel * n, axis=-1)
+    v_t = v_rel - v_n[:, None] * n
+    r_star, m_star = ri * rj / (ri + rj), mi * mj / (mi + mj)
+    dpos = np.maximum(delta, 0.0)
+    if row[P_NORMAL] == NORMAL_GOLDMAN:
+        f_n, eta = goldman_normal_np(dpos, -v_n, row[P_GK], row[P_GN])
+    else:
+        f_n, eta = hertz_tsuji_normal_np(dpos, -v_n, row[P_ESTAR], r_star, m_star, row[P_ALPHA])
+    f_t = coulomb_nohistory_np(v_t, f_n, row[P_MU], row[P_XGT] * eta)
+    force = f_n[:, None] * n + f_t
+    force[delta <= 0] = 0.0
+    torque = np.cross(arm_i, force)
+    return force, torque
+
+
+def box_geometry_np(x, r, centre, rot, half):
+    """NumPy twin of :func:`box_geometry` for arrays: returns (delta, n, point)."""
+    p = np.einsum("kji,kj->ki", rot, x - centre)
+    q = np.clip(p, -half, half)
+    d = p - q
+    dist = np.linalg.norm(d, axis=-1)
+    delta = r - dist
+    n_local = np.zeros_like(p)
+    outside = dist > 0
+    n_local[outside] = d[outside] / dist[outside, None]
+    inside = ~outside
+    if np.any(inside):
+        depth = half[inside] - np.abs(p[inside])
+        k = np.argmin(depth, axis=1)              # argmin takes the lowest index on ties, as the kernel
+        rows = np.arange(k.size)
+        sign = np.where(p[inside][rows, k] < 0, -1.0, 1.0)
+        nl = np.zeros_like(depth)
+        nl[rows, k] = sign
+        n_local[inside] = nl
+        qi = q[inside]
+        qi[rows, k] = sign * half[inside][rows, k]
+        q[inside] = qi
+        delta[inside] = r[inside] + depth[rows, k]
+    return delta, np.einsum("kij,kj->ki", rot, n_local), centre + np.einsum("kij,kj->ki", rot, q)
+
+
+# ------------------------------------------------------------------------------------------ closed forms (Hertz)
+HERTZ_TIME_CONSTANT = 2.0 * 0.4 * math.gamma(0.4) * math.gamma(0.5) / math.gamma(0.9)  # t_c v / delta_max = 2.9432
+
+
+def hertz_impact_np(m_star, r_star, e_star, v):
+    """Elastic Hertz impact at relative normal speed v: (peak overlap, peak force, contact time).
+
+    delta_max = (15 m* v^2 / (16 E* sqrt(R*)))^(2/5), F_max = 4/3 E* sqrt(R*) delta_max^1.5,
+    t_c = 2.9432 delta_max / v  (= 2.868 (m*^2 / (R* E*^2 v))^(1/5); REFERENCE.md rounds to 2.87)."""
+    delta_max = (15.0 * m_star * v * v / (16.0 * e_star * math.sqrt(r_star))) ** 0.4
+    f_max = 4.0 / 3.0 * e_star * math.sqrt(r_star) * delta_max**1.5
+    return delta_max, f_max, HERTZ_TIME_CONSTANT * delta_max / v

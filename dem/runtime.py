@@ -1,0 +1,70 @@
+"""The one Taichi runtime of a process: explicit, idempotent initialisation.
+
+Nothing in ``dem`` calls ``ti.init`` at import time.  Call :func:`init` once (tests do it in a session
+fixture); a second call with the same settings is a no-op, one with different settings raises, because
+Taichi cannot re-initialise without invalidating every field and compiled kernel of the process.
+Positions are f64 (``default_fp=ti.f64``).  ``fast_math`` is off so that results follow IEEE rules
+(reproducible, and NaN/inf stay detectable).  Parallel runs must use *spawned* processes: forking after
+``ti.init`` hangs.
+"""
+
+from __future__ import annotations
+
+import os
+
+_SETTINGS: dict | None = None
+
+SUPPORTED_ARCHS = ("cpu", "cuda", "vulkan", "metal", "gpu")
+
+
+def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> dict:
+    """Initialise Taichi once for this process and return the settings in effect.
+
+    arch: "cpu" (default), "cuda", "vulkan", "metal" or "gpu" (Taichi picks a GPU backend).
+    threads: CPU worker threads (None: Taichi's default, all cores); ignored on GPU backends.
+    debug: Taichi debug mode (bounds checks; slow).
+    Raises ValueError on unknown arch / bad thread count, RuntimeError when called again with other settings.
+    """
+    global _SETTINGS
+    if arch not in SUPPORTED_ARCHS:
+        raise ValueError(f"arch must be one of {SUPPORTED_ARCHS}, got {arch!r}")
+    if threads is not None and (int(threads) != threads or threads < 1):
+        raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+    wanted = {"arch": arch, "threads": None if threads is None else int(threads), "debug": bool(debug)}
+    if _SETTINGS is not None:
+        requested = {k: wanted[k] for k in ("arch", "threads", "debug")}
+        current = {k: _SETTINGS[k] for k in ("arch", "threads", "debug")}
+        if requested != current:
+            raise RuntimeError(
+                f"dem.runtime already initialised with {current}; cannot re-initialise with {requested} "
+                "in the same process (start a new, spawned process instead)")
+        return dict(_SETTINGS)
+
+    import taichi as ti
+
+    kwargs = dict(arch=getattr(ti, arch), default_fp=ti.f64, default_ip=ti.i32, fast_math=False,
+                  debug=bool(debug), offline_cache=True, log_level=ti.WARN, random_seed=0)
+    if threads is not None:
+        kwargs["cpu_max_num_threads"] = int(threads)
+    ti.init(**kwargs)
+    actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+    _SETTINGS = dict(wanted, actual_arch=actual, pid=os.getpid())
+    return dict(_SETTINGS)
+
+
+def is_initialised() -> bool:
+    """True once :func:`init` has run in this process."""
+    return _SETTINGS is not None
+
+
+def settings() -> dict:
+    """The settings passed to :func:`init` plus the arch Taichi actually chose (``actual_arch``)."""
+    if _SETTINGS is None:
+        raise RuntimeError("dem.runtime.init(arch, threads) has not been called in this process")
+    return dict(_SETTINGS)
+
+
+def require() -> None:
+    """Raise a clear error when a kernel is about to run before :func:`init`."""
+    if _SETTINGS is None:
+        raise RuntimeError("call dem.runtime.init(arch='cpu', threads=None) before using the DEM engine")

@@ -1,0 +1,153 @@
+"""Contact laws: the Taichi funcs against their NumPy twins, closed-form properties, input validation."""
+
+import math
+
+import numpy as np
+import pytest
+
+import dem.runtime
+
+
+@pytest.fixture(scope="session")
+def taichi_runtime():
+    return dem.runtime.init("cpu")
+
+
+def _nd(arr, vec=True):
+    import taichi as ti
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    nd = ti.Vector.ndarray(3, ti.f64, shape=arr.shape[0]) if vec else ti.ndarray(ti.f64, shape=arr.shape)
+    nd.from_numpy(arr)
+    return nd
+
+
+def _random_pairs(rng, k, overlap_scale=1e-4):
+    ri = 0.003 * rng.uniform(0.9, 1.1, k)
+    rj = 0.003 * rng.uniform(0.9, 1.1, k)
+    n = rng.normal(size=(k, 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    dist = ri + rj - rng.uniform(-0.2, 1.0, k) * overlap_scale
+    xi = rng.uniform(-0.1, 0.1, (k, 3))
+    xj = xi - dist[:, None] * n
+    return xi, xj, ri, rj
+
+
+@pytest.mark.parametrize("normal", ["hertz_tsuji", "goldman"])
+def test_pair_force_kernel_matches_numpy_twin(taichi_runtime, normal):
+    import taichi as ti
+    from dem import contact
+    from dem.model import ContactLaw, Material
+    rng = np.random.default_rng(1)
+    k = 500
+    xi, xj, ri, rj = _random_pairs(rng, k)
+    vi, vj = rng.normal(0, 0.3, (k, 3)), rng.normal(0, 0.3, (k, 3))
+    wi, wj = rng.normal(0, 50, (k, 3)), rng.normal(0, 50, (k, 3))
+    mi, mj = 1e-4 * rng.uniform(0.8, 1.2, k), 1e-4 * rng.uniform(0.8, 1.2, k)
+    law = ContactLaw(normal=normal, friction=0.3, x_gamma_t=0.7, goldman_k=2e5, goldman_gn=30.0) \
+        if normal == "goldman" else ContactLaw(friction=0.3, x_gamma_t=0.7)
+    row = contact.law_row(law, Material(restitution=0.6), "particle")
+    params = ti.ndarray(ti.f64, shape=(1, contact.N_PARAMS))
+    params.from_numpy(row[None, :])
+    f_nd, t_nd = _nd(np.zeros((k, 3))), _nd(np.zeros((k, 3)))
+    contact.evaluate_pairs(_nd(xi), _nd(vi), _nd(wi), _nd(ri, False), _nd(mi, False), _nd(xj), _nd(vj), _nd(wj),
+                           _nd(rj, False), _nd(mj, False), params, f_nd, t_nd)
+    f_np, t_np = contact.pair_force_np(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, row)
+    scale = np.max(np.abs(f_np))
+    assert scale > 0
+    np.testing.assert_allclose(f_nd.to_numpy(), f_np, rtol=1e-9, atol=1e-12 * scale)
+    np.testing.assert_allclose(t_nd.to_numpy(), t_np, rtol=1e-9, atol=1e-12 * scale * 0.003)
+    # Newton's third law bit for bit: evaluating from j's side negates the force exactly.
+    f2, t2 = _nd(np.zeros((k, 3))), _nd(np.zeros((k, 3)))
+    contact.evaluate_pairs(_nd(xj), _nd(vj), _nd(wj), _nd(rj, False), _nd(mj, False), _nd(xi), _nd(vi), _nd(wi),
+                           _nd(ri, False), _nd(mi, False), params, f2, t2)
+    assert np.array_equal(f2.to_numpy(), -f_nd.to_numpy())
+    # Never attractive: the normal component points along +n (from j to i) or vanishes.
+    n = (xi - xj) / np.linalg.norm(xi - xj, axis=1)[:, None]
+    assert np.all(np.sum(f_np * n, axis=1) >= 0)
+
+
+def test_coulomb_nohistory_closed_form():
+    from dem.contact import coulomb_nohistory_np
+    v_t = np.array([[1.0, 0, 0], [1e-6, 0, 0], [0, 0, 0]])
+    f = coulomb_nohistory_np(v_t, f_n=np.array([2.0, 2.0, 2.0]), mu=0.5, gamma_t=10.0)
+    np.testing.assert_allclose(f, [[-1.0, 0, 0], [-1e-5, 0, 0], [0, 0, 0]])
+
+
+def test_tsuji_alpha_matches_lammps_polynomial():
+    from dem.model import tsuji_alpha
+    assert tsuji_alpha(1.0) == 0.0
+    e = 0.5
+    expected = 1.2728 - 4.2783 * e + 11.087 * e**2 - 22.348 * e**3 + 27.467 * e**4 - 18.022 * e**5 + 4.8218 * e**6
+    assert tsuji_alpha(e) == pytest.approx(expected, rel=1e-15)
+
+
+def test_box_geometry_kernel_matches_numpy_twin(taichi_runtime):
+    import taichi as ti
+    from dem import contact
+    rng = np.random.default_rng(2)
+    k = 2000
+    half = rng.uniform(0.005, 0.03, (k, 3))
+    centre = rng.uniform(-0.1, 0.1, (k, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(k, 3, 3)))
+    x = centre + np.einsum("kij,kj->ki", q, rng.uniform(-1.4, 1.4, (k, 3)) * half)
+    r = np.full(k, 0.003)
+    rot = ti.Matrix.ndarray(3, 3, ti.f64, shape=k)
+    rot.from_numpy(np.ascontiguousarray(q))
+    delta, normal, point = _nd(np.zeros(k), False), _nd(np.zeros((k, 3))), _nd(np.zeros((k, 3)))
+    contact.evaluate_boxes(_nd(x), _nd(r, False), _nd(centre), rot, _nd(half), delta, normal, point)
+    d_np, n_np, p_np = contact.box_geometry_np(x, r, centre, q, half)
+    np.testing.assert_allclose(delta.to_numpy(), d_np, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(normal.to_numpy(), n_np, atol=1e-10)
+    np.testing.assert_allclose(point.to_numpy(), p_np, atol=1e-12)
+    # Independent check: outside the box the overlap is R minus the distance to the box (sampled surface).
+    local = np.einsum("kji,kj->ki", q, x - centre)
+    outside = np.any(np.abs(local) > half, axis=1)
+    dist = np.linalg.norm(local - np.clip(local, -half, half), axis=1)
+    np.testing.assert_allclose(d_np[outside], r[outside] - dist[outside], atol=1e-14)
+    assert np.all(d_np[~outside] >= r[~outside])   # a centre inside the box overlaps by more than R
+
+
+def test_hertz_closed_form_constant():
+    from dem.contact import HERTZ_TIME_CONSTANT, hertz_impact_np
+    from dem.model import hertz_contact_time
+    assert HERTZ_TIME_CONSTANT == pytest.approx(2.9432, abs=1e-4)
+    m, r, e, v = 6e-5, 1.5e-3, 2.7e7, 0.7
+    _, _, t_c = hertz_impact_np(m, r, e, v)
+    assert t_c == pytest.approx(hertz_contact_time(m, r, e, v), rel=2e-3)   # 2.868 vs REFERENCE's rounded 2.87
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(friction=-0.1), "ContactLaw.friction"),
+    (dict(restitution=0.0), "ContactLaw.restitution"),
+    (dict(restitution=1.2), "ContactLaw.restitution"),
+    (dict(normal="linear"), "ContactLaw.normal"),
+    (dict(normal="goldman"), "goldman_k"),
+])
+def test_contact_law_validation(kwargs, field):
+    from dem.model import ContactLaw
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        ContactLaw(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(density=-1.0), "Material.density"),
+    (dict(restitution=0.0), "Material.restitution"),
+    (dict(youngs_modulus=0.0), "Material.youngs_modulus"),
+    (dict(poisson_ratio=0.5), "Material.poisson_ratio"),
+])
+def test_material_validation(kwargs, field):
+    from dem.model import Material
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        Material(**kwargs)
+
+
+def test_dt_too_large_is_refused_with_largest_safe_value():
+    from dem.model import Model
+    model = Model(dt=1e-3)
+    r, m = 0.003, 1060 * 4 / 3 * math.pi * 0.003**3
+    safe = model.max_stable_dt(r, m)
+    with pytest.raises(ValueError, match="Model.dt") as info:
+        model.resolve_dt(r, m)
+    assert f"{safe:.4g}" in str(info.value)
+    assert Model(dt=1e-5).resolve_dt(r, m) == 1e-5      # the issue's benchmark bed step is accepted
+    assert Model().resolve_dt(r, m) == pytest.approx(safe)
