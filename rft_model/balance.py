@@ -160,51 +160,61 @@ def solve_body_velocity(law: ForceLaw, alpha, alpha_dot, quadrature=Quadrature()
     active = np.flatnonzero(speed > 0)
     r = np.zeros((len(alpha), 3))
     r[active] = residual(xi[active], active)
+    todo = active[np.linalg.norm(r[active], axis=-1) > tol]
+    iterations = _newton(residual, xi, r, todo, speed * link_length, tol, max_iter)
     norm = np.linalg.norm(r, axis=-1)
-    converged = norm <= tol
+    failed = np.flatnonzero(norm > tol)
+    if failed.size:  # restart the failures from rest (batched), keeping whichever is better
+        xi_f, r_f = xi.copy(), r.copy()
+        xi_f[failed] = 0.0
+        r_f[failed] = residual(xi_f[failed], failed)
+        _newton(residual, xi_f, r_f, failed, speed * link_length, tol, max_iter)
+        better = failed[np.linalg.norm(r_f[failed], axis=-1) < norm[failed]]
+        xi[better], r[better] = xi_f[better], r_f[better]
+        norm = np.linalg.norm(r, axis=-1)
+    for i in np.flatnonzero(norm > tol):  # rare: point-by-point Powell hybrid from several guesses
+        xi[i], norm[i] = _powell_fallback(lambda x: residual(x[None], [i])[0], xi[i], xi_viscous[i], tol)
+    return Solution(xi=xi, residual=norm, converged=norm <= tol, iterations=iterations)
+
+
+def _newton(residual, xi, r, idx, step_scale, tol, max_iter):
+    """Damped Newton on the points ``idx``, updating xi and r in place; returns the iterations used.
+
+    Finite-difference Jacobian; the step is capped at half the point's link-speed scale (a rate-independent law
+    saturates at large |xi|, so far steps are artefacts of a near-singular Jacobian); backtracking halves it
+    until the residual falls; points whose residual cannot fall are dropped (the caller retries them).
+    """
     iterations = 0
     for iterations in range(1, max_iter + 1):
-        idx = np.flatnonzero(~converged)
         if idx.size == 0:
             break
         x, r_i = xi[idx], r[idx]
-        h = 1e-7 * np.maximum(speed[idx], 1e-12) * link_length
+        h = 1e-7 * np.maximum(step_scale[idx], 1e-12)
         jac = np.empty((idx.size, 3, 3))
         for k in range(3):
             dx = np.zeros(3)
             dx[k] = 1.0
             jac[:, :, k] = (residual(x + h[:, None] * dx, idx) - r_i) / h[:, None]
         step = _safe_solve(jac, -r_i)
-        # Trust region: a body velocity is of the order of the link speeds, so steps far beyond that are
-        # artefacts of a near-singular Jacobian (a rate-independent law saturates at large |xi|).
-        cap = 0.5 * speed[idx] * link_length
-        step_norm = np.linalg.norm(step, axis=-1)
-        step *= np.minimum(1.0, cap / np.maximum(step_norm, 1e-300))[:, None]
-        # Backtracking: halve the step until the residual falls (up to 12 halvings).
+        cap = 0.5 * step_scale[idx]
+        step *= np.minimum(1.0, cap / np.maximum(np.linalg.norm(step, axis=-1), 1e-300))[:, None]
         t = np.ones(idx.size)
-        best_x, best_r = x.copy(), r_i.copy()
         best_norm = np.linalg.norm(r_i, axis=-1)
         pending = np.ones(idx.size, bool)
         for _ in range(12):
-            trial = x + t[:, None] * step
-            rt = residual(trial[pending], idx[pending])
+            sub = np.flatnonzero(pending)
+            trial = x[sub] + t[sub, None] * step[sub]
+            rt = residual(trial, idx[sub])
             nt = np.linalg.norm(rt, axis=-1)
-            ok = nt < best_norm[pending]
-            sel = np.flatnonzero(pending)[ok]
-            best_x[sel], best_r[sel], best_norm[sel] = trial[pending][ok], rt[ok], nt[ok]
-            pending[np.flatnonzero(pending)[ok]] = False
+            ok = nt < best_norm[sub]
+            sel = sub[ok]
+            xi[idx[sel]], r[idx[sel]], best_norm[sel] = trial[ok], rt[ok], nt[ok]
+            pending[sel] = False
             if not pending.any():
                 break
             t[pending] *= 0.5
-        xi[idx], r[idx] = best_x, best_r
-        converged[idx] = best_norm <= tol
-        stalled = np.flatnonzero(pending)  # no decrease at all: give up on these
-        if stalled.size == idx.size:
-            break
-    norm = np.linalg.norm(r, axis=-1)
-    for i in np.flatnonzero(norm > tol):  # rare: point-by-point Powell hybrid from two starting guesses
-        xi[i], norm[i] = _powell_fallback(lambda x: residual(x[None], [i])[0], xi[i], xi_viscous[i], tol)
-    return Solution(xi=xi, residual=norm, converged=norm <= tol, iterations=iterations)
+        idx = idx[~pending & (best_norm > tol)]
+    return iterations
 
 
 def _powell_fallback(fun, *starts_and_tol):

@@ -1,8 +1,189 @@
-"""The ``sandswim`` command line: thin argument parsing over the library (filled in below)."""
+"""The ``sandswim`` command line: thin argument parsing over the library.
 
+Subcommands: ``connection`` (a connection field to HDF5), ``predict`` (one gait's displacement per cycle),
+``figures`` (the paper's RFT figures), ``verify`` (the DEM verification suite). Bad input ends with a one-line
+``sandswim: error: ...`` and exit status 2, before any long work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
 import sys
+from pathlib import Path
+
+import numpy as np
+
+JOINT_LIMIT = np.pi
+
+
+class UsageError(ValueError):
+    pass
+
+
+def _check_grid(grid):
+    lo, hi, n = grid
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise UsageError("--grid: MIN and MAX must be finite")
+    if not lo < hi:
+        raise UsageError(f"--grid: MIN ({lo}) must be below MAX ({hi})")
+    if max(abs(lo), abs(hi)) > JOINT_LIMIT:
+        raise UsageError(f"--grid: joint angles must lie within +-pi rad, got [{lo}, {hi}]")
+    if n != int(n) or n < 3:
+        raise UsageError(f"--grid: N must be an integer >= 3, got {n}")
+    return float(lo), float(hi), int(n)
+
+
+def _quadrature(args):
+    from rft_model.balance import Quadrature
+    return Quadrature(method=args.quadrature, elements_per_link=args.elements, regularisation=args.regularisation)
+
+
+def _add_law_options(p):
+    p.add_argument("--law", default="plastic-6mm",
+                   help="viscous, glass-3mm, plastic-6mm, or a law file (JSON); default plastic-6mm")
+    p.add_argument("--frame", default="middle", choices=("middle", "average", "optimal"))
+    p.add_argument("--directions", type=int, default=24, help="shape-velocity directions per shape (>= 3)")
+    p.add_argument("--quadrature", default="exact", choices=("exact", "midpoint"),
+                   help="link integrals: closed form where the law has one, else midpoint")
+    p.add_argument("--elements", type=int, default=400, help="elements per link for midpoint quadrature")
+    p.add_argument("--regularisation", type=float, default=1e-5,
+                   help="regularisation speed relative to |alpha_dot| x 1 BL (default 1e-5)")
+
+
+def cmd_connection(args):
+    from rft_model.connection import connection_for
+    from rft_model.curvature import ccf_grid
+    from rft_model.io import write_connection
+    from rft_model.laws import load_law
+    from rft_model.predict import make_frame
+
+    lo, hi, n = _check_grid(args.grid)
+    if args.directions < 3:
+        raise UsageError(f"--directions must be >= 3, got {args.directions}")
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise UsageError(f"--out: directory {out.parent} does not exist")
+    law = load_law(args.law)
+    axis = np.linspace(lo, hi, n)
+    middle = connection_for(law, axis, axis, args.directions, _quadrature(args))
+    frame = make_frame(args.frame, middle)
+    field = middle.in_frame(frame)
+    beta = None if args.frame == "middle" else frame.beta(np.stack(np.meshgrid(axis, axis, indexing="ij"), -1))
+    write_connection(out, field, ccf_grid(field), beta)
+    summary = {"out": str(out), "law": law.name, "frame": args.frame, "grid": [lo, hi, n],
+               "r2_mean": field.r2.mean(axis=(0, 1)).tolist(), "n_unconverged": field.n_unconverged,
+               "max_residual": field.max_residual}
+    print(json.dumps(summary))
+    return 0 if field.n_unconverged == 0 else 1
+
+
+def cmd_predict(args):
+    from rft_model.laws import load_law
+    from rft_model.predict import Predictor
+    from swimmer.gaits import make_gait
+
+    grid = _check_grid(args.grid)
+    if args.steps < 8:
+        raise UsageError(f"--steps must be >= 8, got {args.steps}")
+    gait = make_gait(args.gait, args.amplitude, args.direction)
+    law = load_law(args.law)
+    lim = max(abs(grid[0]), abs(grid[1]))
+    reach = float(np.abs(gait.shape(np.linspace(0, 2 * np.pi, 721))).max())
+    if reach > lim:
+        raise UsageError(f"the {args.gait} gait reaches {reach:.3f} rad, beyond the grid's {lim} rad; "
+                         "lower --amplitude or widen --grid")
+    pred = Predictor(law, args.frame, grid, args.directions, _quadrature(args)).predict(gait, args.steps)
+    if args.json:
+        print(json.dumps(pred.as_json()))
+    else:
+        print(f"{args.gait} gait, amplitude {args.amplitude} rad, {args.direction}, law {law.name}, "
+              f"{args.frame} frame: net motion per cycle (x BL, y BL, theta rad)")
+        for key in ("rft", "connection", "ccf"):
+            x, y, t = getattr(pred, key)
+            print(f"  {key:<11s} {x:+.5f} {y:+.5f} {t:+.5f}")
+    if pred.rft_unconverged:
+        print(f"sandswim: warning: {pred.rft_unconverged} instants of the gait did not reach force balance "
+              f"(largest residual {pred.rft_max_residual:.2e})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_figures(args):
+    from validation.figures import draw_rft_figures
+    from validation.rft_study import compute_rft_study, load_study, save_study
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out: cannot create {out}: {err.strerror}") from None
+    data_path = out / "rft_figure_data.h5"
+    save_study(compute_rft_study(granular=args.law), data_path)
+    paths = draw_rft_figures(load_study(data_path), out)
+    print(json.dumps({"data": str(data_path), "figures": [str(p) for p in paths]}))
+    return 0
+
+
+def cmd_verify(args):
+    from dem import runtime, verify
+
+    runtime.init(arch=args.arch, threads=args.threads)
+    results = verify.run_checks(only=args.only)
+    failed = 0
+    for r in results:
+        failed += not r["passed"]
+        if args.json:
+            print(json.dumps(r, default=float))
+        else:
+            print(f"{'PASS' if r['passed'] else 'FAIL'} {r['name']}: measured {r['measured']}, "
+                  f"expected {r['expected']} +- {r['tolerance']} {r.get('unit', '')}")
+    return 1 if failed else 0
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="sandswim", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("connection", help="fit (or compute exactly) the local connection on a shape grid")
+    _add_law_options(p)
+    p.add_argument("--grid", nargs=3, type=float, metavar=("MIN", "MAX", "N"), default=(-2.5, 2.5, 41))
+    p.add_argument("--out", required=True, help="output HDF5 file")
+    p.set_defaults(func=cmd_connection)
+
+    p = sub.add_parser("predict", help="net displacement per cycle of a gait, three ways")
+    _add_law_options(p)
+    p.add_argument("--gait", default="circle", choices=("circle", "figure8", "butterfly"))
+    p.add_argument("--amplitude", type=float, default=1.0, help="rad (butterfly: a scale factor)")
+    p.add_argument("--direction", default="ccw", choices=("cw", "ccw"))
+    p.add_argument("--grid", nargs=3, type=float, metavar=("MIN", "MAX", "N"), default=(-2.5, 2.5, 41),
+                   help="connection grid for the connection and CCF predictions")
+    p.add_argument("--steps", type=int, default=400, help="integration steps per cycle")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("figures", help="the paper's RFT figures (PNG) and their data (HDF5)")
+    p.add_argument("--out", default="out/figures")
+    p.add_argument("--law", default="plastic-6mm", help="granular law to set beside the viscous one")
+    p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser("verify", help="run the DEM verification suite")
+    p.add_argument("--json", action="store_true", help="one JSON object per check")
+    p.add_argument("--only", default=None, help="run only checks whose name contains this text")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--arch", default="cpu")
+    p.set_defaults(func=cmd_verify)
+    return parser
 
 
 def main(argv=None):
-    print("sandswim: not yet implemented", file=sys.stderr)
-    return 2
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, OSError) as err:  # input problems: one line, no traceback
+        print(f"sandswim: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""The paper's RFT figures, drawn from saved study data (``validation.rft_study``), never from live solvers.
+
+Axes in BL and radians; xi = A alpha_dot (paper sign). Each function writes one PNG and returns its path.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROWS = ("x", "y", r"\theta")
+_PRED_STYLE = {"rft": ("-", "nonlinear RFT"), "connection": ("--", "connection integral"),
+               "ccf": (":", "CCF area integral")}
+
+
+def _save(fig, out_dir, name):
+    path = Path(out_dir) / name
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def force_laws(data, out_dir):
+    """Fig. 1c: F_par and F_perp vs psi, each law scaled to max F_par = 1."""
+    psi = np.degrees(data["psi"])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    colours = {"plastic-6mm": "tab:orange", "glass-3mm": "tab:red", "viscous": "tab:blue"}
+    for name, colour in colours.items():
+        fp, fn = data[f"law/{name}/F_par"], data[f"law/{name}/F_perp"]
+        s = 1.0 / fp.max()
+        ax.plot(psi, fp * s, color=colour, ls="--", label=f"{name} $F_\\parallel$")
+        ax.plot(psi, fn * s, color=colour, ls="-", label=f"{name} $F_\\perp$")
+    ax.set(xlabel=r"angle $\psi$ between velocity and axis (deg)", ylabel=r"force per length / max $F_\parallel$",
+           title="Resistive force laws (scaled to equal max $F_\\parallel$)", xlim=(0, 90))
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3)
+    return _save(fig, out_dir, "fig1c_force_laws.png")
+
+
+def body_velocity_fit(data, out_dir):
+    """Fig. 2: xi components vs shape-velocity direction at alpha = (0.85, -1.14), with the fitted planes."""
+    dirs, xi, A, r2 = data["fig2/alpha_dot"], data["fig2/xi"], data["fig2/A"], data["fig2/r2"]
+    ang = np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0])) % 360
+    order = np.argsort(ang)
+    fitted = dirs @ A.T
+    shape = json.loads(data["attrs"]["fig2_shape"])
+    fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    for r in range(3):
+        ax, ax_err = axes[0, r], axes[1, r]
+        ax.plot(ang[order], xi[order, r], "o", ms=4, label="force-balance solutions")
+        ax.plot(ang[order], fitted[order, r], "-", label=f"fitted plane, $R^2$ = {r2[r]:.3f}")
+        ax.set(title=f"$\\xi_{{{ROWS[r]}}}$", ylabel=f"$\\xi_{{{ROWS[r]}}}$ (BL or rad per rad of shape)")
+        ax.legend(fontsize=7)
+        ax_err.plot(ang[order], xi[order, r] - fitted[order, r], "k.-", ms=3)
+        ax_err.set(xlabel=r"direction of $\dot\alpha$ (deg, unit $|\dot\alpha|$)", ylabel="fit error")
+        for a in (ax, ax_err):
+            a.grid(alpha=0.3)
+    fig.suptitle(f"Granular body velocity vs shape velocity at $\\alpha$ = ({shape[0]}, {shape[1]}) rad")
+    fig.tight_layout()
+    return _save(fig, out_dir, "fig2_body_velocity_fit.png")
+
+
+def connection_fields(data, out_dir, label="granular", circle_amplitude=1.0):
+    """Fig. 3A: the three rows of A as vector fields over shape space, with a circle gait drawn."""
+    a1, a2, A = data[f"{label}/alpha1"], data[f"{label}/alpha2"], data[f"{label}/A"]
+    step = max(1, len(a1) // 20)
+    g1, g2 = np.meshgrid(a1[::step], a2[::step], indexing="ij")
+    t = np.linspace(0, 2 * np.pi, 200)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    for r, ax in enumerate(axes):
+        u, v = A[::step, ::step, r, 0], A[::step, ::step, r, 1]
+        ax.quiver(g1, g2, u, v, np.hypot(u, v), cmap="viridis")
+        ax.plot(circle_amplitude * np.sin(t), circle_amplitude * np.cos(t), "r-", lw=1.5,
+                label=f"circle gait, amplitude {circle_amplitude} rad (cw)")
+        ax.set(xlabel=r"$\alpha_1$ (rad)", ylabel=r"$\alpha_2$ (rad)", aspect="equal",
+               title=f"$A_{{{ROWS[r]}}}$ ({data['attrs']['frame']} frame)")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"Connection vector fields, {label} RFT ($\\xi = A\\,\\dot\\alpha$)")
+    fig.tight_layout()
+    return _save(fig, out_dir, "fig3a_connection_fields.png")
+
+
+def ccf_maps(data, out_dir):
+    """Fig. 4: CCFs x, y, theta, granular beside viscous, in the optimised frame; shared colour scale per row."""
+    fig, axes = plt.subplots(3, 2, figsize=(8.5, 11))
+    for r in range(3):
+        vmax = max(np.abs(data[f"{lab}/ccf"][..., r]).max() for lab in ("granular", "viscous"))
+        for c, lab in enumerate(("granular", "viscous")):
+            a1, a2, ccf = data[f"{lab}/alpha1"], data[f"{lab}/alpha2"], data[f"{lab}/ccf"][..., r]
+            ax = axes[r, c]
+            im = ax.pcolormesh(a1, a2, ccf.T, cmap="RdBu_r", vmin=-vmax, vmax=vmax, shading="auto")
+            ax.set(xlabel=r"$\alpha_1$ (rad)", ylabel=r"$\alpha_2$ (rad)", aspect="equal",
+                   title=f"{lab} CCF$_{{{ROWS[r]}}}$")
+            fig.colorbar(im, ax=ax, shrink=0.8, label="BL/rad$^2$" if r < 2 else "rad/rad$^2$")
+    fig.suptitle(f"Constraint curvature functions ({data['attrs']['frame']} frame)")
+    fig.tight_layout()
+    return _save(fig, out_dir, "fig4_ccf.png")
+
+
+def circle_sweep(data, out_dir):
+    """Fig. 5A (RFT part): forward displacement per cycle vs circle amplitude, three predictions each."""
+    amp = data["circle_amplitudes"]
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for lab, colour in (("granular", "tab:orange"), ("viscous", "tab:blue")):
+        for key, (ls, name) in _PRED_STYLE.items():
+            ax.plot(amp, data[f"{lab}/circle/{key}"][:, 0], ls=ls, color=colour, label=f"{lab}: {name}")
+        ax.axhline(data[f"{lab}/butterfly/rft"][0], color=colour, lw=0.8, alpha=0.6)
+    ax.set(xlabel="circle amplitude (rad), clockwise", ylabel="x displacement per cycle (BL)",
+           title=f"Circle gaits ({data['attrs']['frame']} frame); thin lines: butterfly (RFT)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return _save(fig, out_dir, "fig5a_circle_sweep.png")
+
+
+def figure8_sweep(data, out_dir):
+    """Fig. 5B (RFT part): net rotation per cycle vs figure-eight amplitude."""
+    amp = data["figure8_amplitudes"]
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for lab, colour in (("granular", "tab:orange"), ("viscous", "tab:blue")):
+        for key, (ls, name) in _PRED_STYLE.items():
+            ax.plot(amp, data[f"{lab}/figure8/{key}"][:, 2], ls=ls, color=colour, label=f"{lab}: {name}")
+    ax.set(xlabel="figure-eight amplitude a (rad)", ylabel=r"net rotation per cycle (rad)",
+           title="Figure-eight gaits: turning in place")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return _save(fig, out_dir, "fig5b_figure8_sweep.png")
+
+
+RFT_FIGURES = (force_laws, body_velocity_fit, connection_fields, ccf_maps, circle_sweep, figure8_sweep)
+
+
+def draw_rft_figures(data, out_dir):
+    return [fig(data, out_dir) for fig in RFT_FIGURES]
