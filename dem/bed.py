@@ -12,8 +12,13 @@ Pipeline (each step a plain function; :func:`build_bed` chains them and uses the
    (checked every ``check_every`` steps, after at least the free-fall time of the fill column
    sqrt(2 H_fill / g) has elapsed): the mean kinetic energy per particle (translational +
    rotational) is below ``ke_threshold_factor * m g d`` with m, d the mean particle mass and
-   diameter (default factor 1e-5: for 6 mm plastic spheres an r.m.s. speed of about 1.4 mm/s).
-   ``max_settle_time`` bounds the run; not settling by then is an error.
+   diameter (default factor 1e-4: for 6 mm plastic spheres an r.m.s. speed of about 3.4 mm/s,
+   1 % of the speed of a fall through one diameter). Why not lower: with Coulomb friction
+   without history (the default law) contacts cannot stick, so a bed never comes fully to rest:
+   it creeps, with kinetic energy wandering between about 1e-5 and 1e-4 m g d per particle for
+   a long time after the pile has formed (measured on the 1500-sphere check bed: 0.35 s to reach
+   1e-4, then more than 0.8 s more to touch 1e-5). ``max_settle_time`` bounds the run; not
+   settling by then is an error.
 3. :func:`packing_fraction` - solid fraction in a box away from the walls (``wall_margin``,
    default 2 mean diameters from the side walls and the floor) and the free surface
    (``surface_margin``, default 3 diameters below it), by sampling a regular grid of points
@@ -109,7 +114,7 @@ class BedSpec:
     polydispersity: float = 0.02
     seed: int = 0
     fill_fraction: float = 0.30
-    ke_threshold_factor: float = 1e-5
+    ke_threshold_factor: float = 1e-4
     max_settle_time: float = 3.0
     check_every: int = 500
 
@@ -583,7 +588,8 @@ def make_engine_and_state(model, particles: Mapping[str, np.ndarray]):
                             angular_velocity=particles["angular_velocity"],
                             particle_id=particles["particle_id"])
     state = State.from_particles(arrays)
-    engine = Engine(model, n_particles=len(arrays))
+    engine = Engine(model)
+    engine.prepare(state)  # validates the state and the time step before any long work
     return engine, state
 
 
@@ -595,7 +601,7 @@ def settle(engine, state, model, spec: BedSpec, fill_top: float,
     after ``spec.max_settle_time``.
     """
     g = _gravity_magnitude(model)
-    dt = float(engine.dt)
+    dt = float(engine.prepare(state))
     host = state.to_numpy()
     radii, mass = host["radius"], host["mass"]
     threshold = spec.ke_threshold_factor * float(np.mean(mass)) * g * 2.0 * float(np.mean(radii))

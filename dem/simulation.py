@@ -131,12 +131,14 @@ class Simulation:
     # ------------------------------------------------------------------------------------------
     @property
     def dt(self) -> float:
-        return float(self.engine.model.dt)
+        dt = getattr(self.engine, "dt", None)
+        return float(self.engine.model.dt if dt is None else dt)
 
     @property
     def time(self) -> float:
-        """Simulated time [s] = step * dt."""
-        return self.step * self.dt
+        """Simulated time [s]: the state's own clock when it has one, else step * dt."""
+        t = getattr(self.state, "time", None)
+        return float(t) if t is not None else self.step * self.dt
 
     @property
     def model_json(self) -> str:

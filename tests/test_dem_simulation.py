@@ -97,3 +97,75 @@ def test_checkpoint_extra_state_round_trip_and_errors(tmp_path):
     with pytest.raises(CheckpointError, match="not a readable HDF5"):
         read_checkpoint(tmp_path / "bad.h5")
     assert not list(tmp_path.glob(".*.tmp"))  # failed writes leave no temporary files
+
+
+# ------------------------------------------------------------------ with the real engine (Taichi)
+@pytest.fixture(scope="session")
+def taichi_runtime():
+    import dem.runtime
+    return dem.runtime.init("cpu")
+
+
+def _real_system(n=300, seed=3):
+    from dem.bed import BedSpec, fill_particles, make_engine_and_state, plastic_sphere_model
+    model = plastic_sphere_model((0.05, 0.05), 0.12)
+    particles, _ = fill_particles(model, BedSpec(n_particles=n, radius=0.003, seed=seed, fill_fraction=0.3))
+    rng = np.random.default_rng(seed)
+    particles["velocity"] = rng.normal(0.0, 0.5, (n, 3))  # collisions and neighbour rebuilds soon
+    return model, particles, make_engine_and_state(model, particles)
+
+
+def test_real_engine_split_run_equals_unsplit_bitwise(taichi_runtime, tmp_path):
+    from dem.state import State
+    from dem.step import Engine
+
+    model, particles, (engine, state) = _real_system()
+    Simulation(engine, state, progress=None).run(400)
+    reference = state.to_numpy()
+    assert engine.rebuilds > 2
+
+    model, particles, (engine1, state1) = _real_system()
+    first = Simulation(engine1, state1, checkpoint_path=tmp_path / "c.h5", progress=None,
+                       extra_state=lambda: {"gait_phase": 0.125})
+    first.run(170)
+    # a fresh engine and state, as a new process would have them
+    fresh_state = State.from_numpy(state1.to_numpy())
+    second, extra = Simulation.from_checkpoint(Engine(model), fresh_state, tmp_path / "c.h5", progress=None)
+    assert second.step == 170 and extra == {"gait_phase": 0.125}
+    second.run(230)
+    result = fresh_state.to_numpy()
+    assert set(result) == set(reference)
+    for name in reference:
+        assert np.array_equal(result[name], reference[name]), name
+
+
+def test_real_engine_blow_up_names_particle_and_step(taichi_runtime, tmp_path):
+    from dem.bed import make_engine_and_state
+    model, particles, _ = _real_system(n=50)
+    particles["velocity"][:] = 0.0
+    particles["velocity"][17] = (0.0, 0.0, 2000.0)  # leaves through the open top within ~10 steps
+    engine, state = make_engine_and_state(model, particles)
+    sim = Simulation(engine, state, checkpoint_path=tmp_path / "c.h5", checkpoint_every=5,
+                     health_every=5, progress=None)
+    with pytest.raises(BlowUpError, match=r"particle 17: left the container") as info:
+        sim.run(100)
+    assert info.value.step <= 20 and info.value.checkpoint_step == info.value.last_good_step
+    assert read_checkpoint(tmp_path / "c.h5").step == info.value.checkpoint_step
+
+
+def test_real_engine_trajectory_and_xdmf(taichi_runtime, tmp_path):
+    from dem.writer import TrajectoryWriter
+    from dem.xdmf import check_xdmf
+    model, particles, (engine, state) = _real_system(n=120)
+    writer = TrajectoryWriter(tmp_path / "out" / "traj.h5", fields=("position", "velocity", "angular_velocity"),
+                              every=25)
+    with Simulation(engine, state, observers=[writer], progress=None) as sim:
+        sim.run(100)
+    info = check_xdmf(tmp_path / "out" / "traj.xdmf")
+    assert info["n_frames"] == 5 and info["n_particles"] == 120
+    assert info["times"][-1] == pytest.approx(100 * engine.dt)
+    import h5py
+    with h5py.File(tmp_path / "out" / "traj.h5", "r") as f:
+        by_id = state.to_numpy(by_id=True)
+        np.testing.assert_array_equal(f["frames/position"][-1], by_id["position"])
+        np.testing.assert_array_equal(f["particles/radius"][()], by_id["radius"])

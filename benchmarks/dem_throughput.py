@@ -1,0 +1,304 @@
+"""DEM throughput: particle-steps per second of our engine on a settled bed, optionally beside LAMMPS.
+
+    python benchmarks/dem_throughput.py --particles 100000 --threads 2 --steps 2000 --json [--vs-lammps]
+
+The bed (REFERENCE.md section 6 medium): N spheres of d = 6 mm +- 2 % (uniform), rho = 1060 kg/m^3,
+E = 5e7 Pa, nu = 0.3, e = 0.5 (Tsuji damping), mu = 0.1 particle-particle and particle-wall, Coulomb
+friction without history (x_gamma_t = 1), gravity 9.81 m/s^2, dt = 1e-5 s, in an open box whose square
+footprint is chosen so that the settled bed is about 0.105 m deep (the box is taller, to hold the loose
+fill). It is settled once (``dem.bed.build_bed``) and then taken from the bed cache
+(``--cache-dir``, default ``$SANDSWIM_CACHE/beds`` or ``~/.cache/sandswim/beds``).
+
+Timing: ``--warmup`` steps (kernel compilation, first neighbour build), then ``--steps`` steps timed
+with a wall clock around ``engine.step`` (synchronised). particle_steps_per_s = N * steps / seconds.
+
+Memory: ``memory_bytes_per_particle`` is the marginal resident memory per particle, measured as the
+difference of the resident set size (VmRSS) of two fresh, spawned processes that each load the bed
+(all N particles, and the N/2 lowest ones), build the engine and take 20 steps, divided by N/2; the
+runtime's fixed baseline cancels. ``field_bytes_per_particle`` is the engine's own count of its
+arrays (``Engine.memory_bytes_per_particle``).
+
+LAMMPS (``--vs-lammps``, needs ``lmp`` on PATH, e.g. Debian's ``lammps`` package; never needed by
+the tests): the same bed is written to a LAMMPS data file and run with ``benchmarks/lammps/
+bed_throughput.in``: ``pair_style granular`` with ``hertz/material E e nu tangential linear_nohistory
+x_gamma_t mu damping tsuji``, ``fix wall/gran`` with the same model for the floor and side walls,
+``fix nve/sphere``, the same dt and the same neighbour skin, ``--threads`` MPI ranks (``mpirun``;
+the Debian build has no OPENMP package). LAMMPS 20220106's ``fix wall/gran hertz/material`` takes
+E* = E / (2 (1 - nu)) against a wall (its source; confirmed by the resting overlap of one sphere)
+where we (and REFERENCE.md) use E / (1 - nu^2); the wall is therefore given E_wall = 2 E / (1 + nu) so
+that both codes have the same wall stiffness. The timed figure is LAMMPS's own "Loop time" of the
+timed run.
+
+``--unsettled`` times the raw random fill instead of a settled bed (smoke tests only: a falling
+fill has fewer contacts than a bed, so its numbers are not comparable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from dem import bed as bedmod  # noqa: E402  (numpy-only imports; Taichi starts in main)
+
+LAMMPS_INPUT = Path(__file__).resolve().parent / "lammps" / "bed_throughput.in"
+BED_DEPTH = 0.105
+RADIUS = 0.003
+DT = 1e-5
+FRICTION = 0.1
+X_GAMMA_T = 1.0
+
+
+def benchmark_bed(n_particles: int, seed: int = 0):
+    """(model, spec) of the benchmark bed of ``n_particles`` spheres."""
+    spec = bedmod.BedSpec(n_particles=n_particles, radius=RADIUS, polydispersity=0.02, seed=seed)
+    side = bedmod.footprint_for(n_particles, BED_DEPTH, RADIUS)
+    side = max(side, 6 * 2 * RADIUS * 1.02)  # at least a few diameters across, for tiny test beds
+    height = bedmod.container_height_for(spec, side * side, BED_DEPTH)
+    model = bedmod.plastic_sphere_model((side, side), height, dt=DT, friction=FRICTION)
+    return model, spec
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--particles", type=int, required=True, help="number of spheres N (>= 10)")
+    p.add_argument("--threads", type=int, default=1, help="CPU threads (and LAMMPS MPI ranks)")
+    p.add_argument("--steps", type=int, default=1000, help="timed steps")
+    p.add_argument("--warmup", type=int, default=50, help="untimed steps before timing")
+    p.add_argument("--arch", default="cpu", help="Taichi arch (cpu, cuda, vulkan, ...)")
+    p.add_argument("--seed", type=int, default=0, help="bed fill seed")
+    p.add_argument("--cache-dir", default=None, help="bed cache directory")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--vs-lammps", action="store_true", help="also run the bed in LAMMPS (needs lmp)")
+    p.add_argument("--lammps-ranks", type=int, default=None, help="LAMMPS MPI ranks (default --threads)")
+    p.add_argument("--no-memory", action="store_true", help="skip the two-process memory measurement")
+    p.add_argument("--unsettled", action="store_true", help="time the raw fill (smoke tests only)")
+    p.add_argument("--keep-lammps-dir", default=None, help="write the LAMMPS files here and keep them")
+    p.add_argument("--memory-probe", type=int, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.particles < 10:
+        p.error(f"--particles = {args.particles}: allowed >= 10")
+    if args.threads < 1:
+        p.error(f"--threads = {args.threads}: allowed >= 1")
+    if args.steps < 1 or args.warmup < 0:
+        p.error("--steps must be >= 1 and --warmup >= 0")
+    if args.vs_lammps and shutil.which("lmp") is None:
+        p.error("--vs-lammps needs the LAMMPS binary 'lmp' on PATH (Debian: apt-get install lammps)")
+    if args.cache_dir is not None:
+        bedmod.ensure_writable_dir(args.cache_dir, what="--cache-dir")
+    return args
+
+
+def get_bed(args, model, spec):
+    """Host particle arrays (by particle_id) of the settled bed (or the raw fill)."""
+    if args.unsettled:
+        particles, _ = bedmod.fill_particles(model, spec)
+        return particles, {"settled": False}
+    t0 = time.perf_counter()
+    bed, from_cache = bedmod.build_bed(model, spec, cache=args.cache_dir or True)
+    return bed.particles, {"settled": True, "from_cache": from_cache, "bed_key": bed.key,
+                           "bed_seconds": time.perf_counter() - t0,
+                           "packing_fraction": bed.info.get("packing_fraction"),
+                           "settle_steps": bed.info.get("settle_steps")}
+
+
+def subset_lowest(particles: dict, n: int) -> dict:
+    """The n particles with the lowest centres (a valid smaller bed), ids renumbered 0..n-1."""
+    keep = np.sort(np.argsort(particles["position"][:, 2], kind="stable")[:n])
+    out = {k: np.ascontiguousarray(v[keep]) for k, v in particles.items()}
+    out["particle_id"] = np.arange(n, dtype=np.int32)
+    return out
+
+
+def time_engine(model, particles, warmup: int, steps: int) -> dict:
+    import taichi as ti
+
+    engine, state = bedmod.make_engine_and_state(model, particles)
+    engine.step(state, warmup)
+    ti.sync()
+    rebuilds0 = engine.rebuilds
+    t0 = time.perf_counter()
+    engine.step(state, steps)
+    ti.sync()
+    seconds = time.perf_counter() - t0
+    problem = engine.health(state)
+    if problem is not None:
+        raise RuntimeError(f"benchmark bed blew up: particle {problem[0]}: {problem[1]}")
+    n = state.n_particles
+    overlap = engine.overlap_stats(state)
+    return {"seconds": seconds, "particle_steps_per_s": n * steps / seconds,
+            "field_bytes_per_particle": engine.memory_bytes_per_particle(state),
+            "neighbour_rebuilds": engine.rebuilds - rebuilds0,
+            "mean_overlap_over_diameter": overlap["mean_overlap_over_diameter"]}
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def memory_probe(args) -> None:
+    """Child process: load the bed, keep ``args.memory_probe`` particles, step, print RSS."""
+    import gc
+
+    from dem import runtime
+    runtime.init(args.arch, threads=args.threads)
+    model, spec = benchmark_bed(args.particles, args.seed)
+    particles, _ = get_bed(args, model, spec)
+    particles = subset_lowest(particles, args.memory_probe)
+    engine, state = bedmod.make_engine_and_state(model, particles)
+    del particles
+    engine.step(state, 20)
+    gc.collect()
+    print(json.dumps({"n": state.n_particles, "rss_bytes": rss_bytes()}))
+
+
+def measure_memory(args) -> dict:
+    """Marginal RSS per particle from two spawned probe processes (N and N/2)."""
+    results = {}
+    for n in (args.particles, args.particles // 2):
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--particles", str(args.particles),
+               "--threads", str(args.threads), "--arch", args.arch, "--seed", str(args.seed),
+               "--memory-probe", str(n), "--steps", "1"]
+        if args.cache_dir:
+            cmd += ["--cache-dir", args.cache_dir]
+        if args.unsettled:
+            cmd.append("--unsettled")
+        out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if out.returncode != 0:
+            raise RuntimeError(f"memory probe failed: {out.stderr[-2000:]}")
+        results[n] = json.loads(out.stdout.strip().splitlines()[-1])["rss_bytes"]
+    n_full, n_half = args.particles, args.particles // 2
+    return {"memory_bytes_per_particle": (results[n_full] - results[n_half]) / (n_full - n_half),
+            "rss_bytes": {str(k): v for k, v in results.items()}}
+
+
+# ------------------------------------------------------------------------------------------ LAMMPS
+def write_lammps_data(path: Path, particles: dict, model) -> None:
+    """LAMMPS data file, atom_style sphere: id type diameter density x y z; Velocities: v, omega."""
+    pos, rad, mass = particles["position"], particles["radius"], particles["mass"]
+    density = mass / (4.0 / 3.0 * np.pi * rad**3)
+    c = model.container
+    top = max(float(np.max(pos[:, 2] + rad)) + 4 * float(rad.max()), c.lower[2] + 1e-3)
+    ids = np.arange(1, len(pos) + 1)
+    lines = ["LAMMPS data file: sandswim benchmark bed", "", f"{len(pos)} atoms", "1 atom types", "",
+             f"{float(c.lower[0])!r} {float(c.upper[0])!r} xlo xhi",
+             f"{float(c.lower[1])!r} {float(c.upper[1])!r} ylo yhi",
+             f"{float(c.lower[2])!r} {float(top)!r} zlo zhi", "", "Atoms # sphere", ""]
+    # repr of Python floats round-trips exactly, so LAMMPS reads the very same bed.
+    atoms = np.column_stack([2 * rad, density, pos]).tolist()
+    body = "\n".join(f"{i} 1 " + " ".join(map(repr, row)) for i, row in zip(ids.tolist(), atoms))
+    vel = np.column_stack([particles["velocity"], particles["angular_velocity"]]).tolist()
+    vbody = "\n".join(f"{i} " + " ".join(map(repr, row)) for i, row in zip(ids.tolist(), vel))
+    path.write_text("\n".join(lines) + "\n" + body + "\n\nVelocities\n\n" + vbody + "\n")
+
+
+def lammps_command(data: Path, model, skin: float, warmup: int, steps: int, ranks: int) -> list[str]:
+    m = model.material
+    e_wall = 2.0 * m.youngs_modulus / (1.0 + m.poisson_ratio)  # see the module docstring
+    c = model.container
+    variables = {"data": str(data), "E": m.youngs_modulus, "Ewall": e_wall, "e": m.restitution,
+                 "nu": m.poisson_ratio, "xgt": model.particle_particle.x_gamma_t,
+                 "mu": model.particle_particle.friction, "muwall": model.particle_wall.friction,
+                 "dt": model.dt, "skin": skin, "xlo": c.lower[0], "xhi": c.upper[0], "ylo": c.lower[1],
+                 "yhi": c.upper[1], "zlo": c.lower[2], "warmup": warmup, "steps": steps}
+    cmd = ["lmp", "-in", str(LAMMPS_INPUT), "-log", "none"]
+    for k, v in variables.items():
+        cmd += ["-var", k, repr(v) if isinstance(v, float) else str(v)]
+    if ranks > 1:
+        mpirun = ["mpirun", "-np", str(ranks), "--bind-to", "core"]
+        if os.geteuid() == 0:
+            mpirun.insert(1, "--allow-run-as-root")
+        cmd = mpirun + cmd
+    return cmd
+
+
+LOOP_TIME = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
+
+
+def run_lammps(particles: dict, model, skin: float, warmup: int, steps: int, ranks: int,
+               keep_dir: str | None) -> dict:
+    workdir = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="sandswim-lammps-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    data = workdir / "bed.data"
+    write_lammps_data(data, particles, model)
+    cmd = lammps_command(data, model, skin, warmup, steps, ranks)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=workdir, env=env, check=False)
+    (workdir / "lammps.out").write_text(out.stdout + out.stderr)
+    if out.returncode != 0:
+        raise RuntimeError(f"LAMMPS failed ({out.returncode}): {(out.stdout + out.stderr)[-3000:]}")
+    loops = LOOP_TIME.findall(out.stdout)
+    if len(loops) < 2:
+        raise RuntimeError(f"no timed LAMMPS run found in its output: {out.stdout[-2000:]}")
+    seconds, procs, nsteps, atoms = loops[-1]
+    seconds, atoms, nsteps = float(seconds), int(atoms), int(nsteps)
+    if atoms != len(particles["position"]):
+        raise RuntimeError(f"LAMMPS lost atoms: {atoms} of {len(particles['position'])} remain")
+    if not keep_dir:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return {"particle_steps_per_s": atoms * nsteps / seconds, "seconds": seconds, "ranks": int(procs),
+            "steps": nsteps, "command": " ".join(cmd)}
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.memory_probe is not None:
+        memory_probe(args)
+        return 0
+    from dem import runtime
+    runtime.init(args.arch, threads=args.threads)
+    model, spec = benchmark_bed(args.particles, args.seed)
+    particles, bed_info = get_bed(args, model, spec)
+    timing = time_engine(model, particles, args.warmup, args.steps)
+    result = {"particles": args.particles, "threads": args.threads,
+              "particle_steps_per_s": timing["particle_steps_per_s"],
+              "memory_bytes_per_particle": None,
+              "field_bytes_per_particle": timing["field_bytes_per_particle"],
+              "steps": args.steps, "warmup": args.warmup, "seconds": timing["seconds"],
+              "arch": args.arch, "dt": DT, "footprint_m": model.container.upper[0],
+              "neighbour_rebuilds": timing["neighbour_rebuilds"],
+              "mean_overlap_over_diameter": timing["mean_overlap_over_diameter"], **bed_info}
+    if not args.no_memory:
+        result.update(measure_memory(args))
+    if args.vs_lammps:
+        skin = 0.15 * 2.0 * float(particles["radius"].max())  # dem.step.Capacities default
+        lmp = run_lammps(particles, model, skin, args.warmup, args.steps,
+                         args.lammps_ranks or args.threads, args.keep_lammps_dir)
+        result["lammps"] = lmp
+        result["ratio_vs_lammps"] = result["particle_steps_per_s"] / lmp["particle_steps_per_s"]
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{args.particles} particles, {args.threads} threads: "
+              f"{result['particle_steps_per_s']:.4g} particle-steps/s")
+        if result["memory_bytes_per_particle"] is not None:
+            print(f"marginal memory {result['memory_bytes_per_particle']:.0f} B/particle "
+                  f"(field count {result['field_bytes_per_particle']:.0f} B/particle)")
+        if args.vs_lammps:
+            print(f"LAMMPS ({result['lammps']['ranks']} ranks): "
+                  f"{result['lammps']['particle_steps_per_s']:.4g} particle-steps/s; ratio "
+                  f"{result['ratio_vs_lammps']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
