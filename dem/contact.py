@@ -22,7 +22,8 @@ import math
 import numpy as np
 import taichi as ti
 
-from dem.model import ContactLaw, Material, effective_modulus, effective_shear_modulus, tsuji_alpha
+from dem.model import (ContactLaw, Material, effective_modulus, effective_shear_modulus, tsuji_alpha,
+                       tsuji_alpha_exact)
 
 vec3 = ti.types.vector(3, ti.f64)
 mat3 = ti.types.matrix(3, 3, ti.f64)
@@ -41,7 +42,7 @@ def law_row(law: ContactLaw, material: Material, against: str) -> np.ndarray:
     row[P_ESTAR] = effective_modulus(material, against)
     row[P_GSTAR] = effective_shear_modulus(material, against)
     e = material.restitution if law.restitution is None else law.restitution
-    row[P_ALPHA] = tsuji_alpha(e)
+    row[P_ALPHA] = tsuji_alpha_exact(e) if law.tsuji_alpha == "exact" else tsuji_alpha(e)
     row[P_GK] = law.goldman_k or 0.0
     row[P_GN] = law.goldman_gn or 0.0
     row[P_TANGENTIAL] = TANGENTIAL_MINDLIN if law.tangential == "mindlin" else TANGENTIAL_NOHISTORY
@@ -316,6 +317,22 @@ def pair_force_np(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, row):
     force[delta <= 0] = 0.0
     torque = np.cross(arm_i, force)
     return force, torque
+
+
+def rigid_force_np(x, v, w, r, m, q, n, delta, v_surface, row):
+    """NumPy twin of :func:`rigid_force` (no history) for arrays: returns (F, T) on the spheres."""
+    arm = q - x
+    v_rel = v + np.cross(w, arm) - v_surface
+    v_n = np.sum(v_rel * n, axis=-1)
+    v_t = v_rel - v_n[:, None] * n
+    dpos = np.maximum(delta, 0.0)
+    if row[P_NORMAL] == NORMAL_GOLDMAN:
+        f_n, eta = goldman_normal_np(dpos, -v_n, row[P_GK], row[P_GN])
+    else:
+        f_n, eta = hertz_tsuji_normal_np(dpos, -v_n, row[P_ESTAR], r, m, row[P_ALPHA])
+    force = f_n[:, None] * n + coulomb_nohistory_np(v_t, f_n, row[P_MU], row[P_XGT] * eta)
+    force[delta <= 0] = 0.0
+    return force, np.cross(arm, force)
 
 
 def box_geometry_np(x, r, centre, rot, half):

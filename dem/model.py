@@ -19,6 +19,7 @@ given dt larger than it is refused with the largest safe value in the message.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -76,6 +77,43 @@ def tsuji_alpha(restitution: float) -> float:
             - 18.022 * e**5 + 4.8218 * e**6)
 
 
+def restitution_of_tsuji_alpha(alpha: float) -> float:
+    """The restitution that Hertz + Tsuji damping (clamped at zero) actually produces for a damping factor alpha.
+
+    By scaling, e depends on alpha only: solve delta'' = -max(0, delta^1.5 + alpha delta^0.25 delta') from
+    delta = 0, delta' = 1 until delta returns to 0 (or the force vanishes and the sphere flies off)."""
+    from scipy.integrate import solve_ivp
+
+    alpha = _non_negative("alpha", alpha)
+
+    def rhs(t, y):
+        d, v = y
+        if d <= 0.0:
+            return [v, 0.0]
+        return [v, -max(d**1.5 + alpha * d**0.25 * v, 0.0)]
+
+    def leave(t, y):
+        return y[0] if t > 1e-6 else 1.0
+    leave.terminal, leave.direction = True, -1
+    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 1.0], events=leave, rtol=1e-10, atol=1e-12, max_step=0.01)
+    if sol.y_events[0].size == 0:          # overdamped: it never separates within the horizon
+        return float(max(-sol.y[1][-1], 0.0))
+    return float(-sol.y_events[0][0][1])
+
+
+@functools.lru_cache(maxsize=64)
+def tsuji_alpha_exact(restitution: float) -> float:
+    """The damping factor alpha for which Hertz + Tsuji damping (clamped) gives exactly ``restitution``.
+
+    The LAMMPS/Tsuji polynomial (:func:`tsuji_alpha`) does not: measured e is 0.50, 0.65, 0.79, 0.93 for
+    input 0.3, 0.5, 0.7, 0.9 (its fit reproduces e only with sqrt(2) more damping and no clamping at zero)."""
+    from scipy.optimize import brentq
+    e = _restitution("restitution", restitution)
+    if e == 1.0:
+        return 0.0
+    return float(brentq(lambda a: restitution_of_tsuji_alpha(a) - e, 0.0, 20.0, xtol=1e-12, rtol=1e-12))
+
+
 @dataclass(frozen=True)
 class Material:
     """A particle material: Young's modulus E [Pa], Poisson ratio nu [-], density [kg/m^3], restitution e."""
@@ -111,6 +149,9 @@ class ContactLaw:
             or "mindlin" (spring k_t = 8 G* sqrt(R* delta) with history, plus the same damping, capped by Coulomb).
     friction: Coulomb coefficient mu >= 0.   x_gamma_t: tangential damping ratio >= 0.
     restitution: for Tsuji damping; None means the particle material's restitution.
+    tsuji_alpha: how alpha(e) is obtained: "polynomial" (default; REFERENCE.md / LAMMPS ``damping tsuji``,
+            speed-independent but NOT equal to the input e: e = 0.5 gives 0.646) or "exact" (alpha solved so
+            that the clamped Hertz-Tsuji impact returns exactly e; see ``tsuji_alpha_exact``).
     """
 
     normal: str = "hertz_tsuji"
@@ -120,8 +161,11 @@ class ContactLaw:
     restitution: float | None = None
     goldman_k: float | None = None
     goldman_gn: float | None = None
+    tsuji_alpha: str = "polynomial"
 
     def __post_init__(self):
+        if self.tsuji_alpha not in ("polynomial", "exact"):
+            raise ValueError(f"ContactLaw.tsuji_alpha must be 'polynomial' or 'exact', got {self.tsuji_alpha!r}")
         if self.normal not in NORMAL_LAWS:
             raise ValueError(f"ContactLaw.normal must be one of {NORMAL_LAWS}, got {self.normal!r}")
         if self.tangential not in TANGENTIAL_LAWS:

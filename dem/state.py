@@ -24,7 +24,7 @@ from dem import runtime
 # Keys of State.to_numpy() that hold per-particle arrays (memory order).
 PARTICLE_KEYS = ("position", "velocity", "angular_velocity", "radius", "mass", "particle_id", "force", "torque",
                  "position_at_build")
-HISTORY_KEYS = ("pair_history", "pair_history_partner", "wall_history", "body_history")
+HISTORY_KEYS = ("pair_history", "wall_history", "body_history")
 BODY_KEYS = ("body_half_extents", "body_position", "body_rotation", "body_velocity", "body_angular_velocity",
              "body_force", "body_torque")
 SCALAR_KEYS = ("step", "time", "forces_valid", "build_valid")
@@ -211,7 +211,8 @@ class State:
         """Everything needed for an exact restart, as numpy arrays (memory order unless ``by_id``).
 
         A dict sorted ``by_id`` is for output only: restarting from it is exact in the physics but not
-        bitwise (the memory order, hence summation order, differs)."""
+        bitwise (the memory order, hence summation order, differs), and Mindlin history (aligned with the
+        neighbour-list slots of the memory order) is not carried over."""
         n, b = self.n_particles, self.n_bodies
         out = {}
         for name in PARTICLE_KEYS:
@@ -232,10 +233,8 @@ class State:
         if by_id:
             order = np.argsort(out["particle_id"], kind="stable")
             for name in PARTICLE_KEYS + HISTORY_KEYS:
-                if name in out and name != "pair_history_partner":
+                if name in out:
                     out[name] = out[name][order]
-            if "pair_history_partner" in out:
-                out["pair_history_partner"] = out["pair_history_partner"][order]
             out["build_valid"] = np.array(False)
         return out
 

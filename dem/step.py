@@ -338,68 +338,49 @@ class Engine:
         if state.build_valid and self.grid.cells_in_order(state.position_at_build):
             # Restart path: the memory order is that of the last build; rebuild the very same list.
             self.grid.build(state.position_at_build, state.radius, state.position_at_build)
-            self._realign_history_after_rebind(state)
+            self._restore_history(state)
         else:
+            self.grid.neighbour_count.fill(0)     # no previous list: no history to carry over
             self._rebuild(state)
         if not state.forces_valid:
             self._forces(state, kick=False)
             state.forces_valid = True
 
     def _ensure_history(self, state: State) -> None:
-        n, b = max(state.n_particles, 1), max(state.n_bodies, 1)
+        """Mindlin only: fresh (zero) history arrays; keep what the state carried to restore after the build."""
         if not self.uses_history:
             if not hasattr(self, "_dummy_hist"):
                 self._dummy_hist = ti.Vector.ndarray(3, ti.f64, shape=(1, 1))
             return
-        k = self.grid.capacity
+        n, b = max(state.n_particles, 1), max(state.n_bodies, 1)
         saved = getattr(state, "_history_numpy", None)
-        hist = {"pair_history": ti.Vector.ndarray(3, ti.f64, shape=(n, k)),
-                "pair_history_partner": ti.ndarray(ti.i32, shape=(n, k)),
-                "wall_history": ti.Vector.ndarray(3, ti.f64, shape=(n, 6)),
-                "body_history": ti.Vector.ndarray(3, ti.f64, shape=(n, b))}
-        for nd in hist.values():
-            nd.fill(0)
-        hist["pair_history_partner"].fill(-1)
         if state.history is not None:
             saved = {key: nd.to_numpy() for key, nd in state.history.items()}
-        state.history = hist
+        state.history = {"pair_history": ti.Vector.ndarray(3, ti.f64, shape=(n, self.grid.capacity)),
+                         "wall_history": ti.Vector.ndarray(3, ti.f64, shape=(n, 6)),
+                         "body_history": ti.Vector.ndarray(3, ti.f64, shape=(n, b))}
+        for nd in state.history.values():
+            nd.fill(0)
         self._saved_history = saved
 
-    def _realign_history_after_rebind(self, state: State) -> None:
-        """Restore saved Mindlin history (from load_numpy) onto the rebuilt list, matched by partner id."""
+    def _restore_history(self, state: State) -> None:
+        """Restart path: the list was rebuilt from ``position_at_build`` in the same memory order, so the saved
+        history rows and slots line up with it again."""
         if not self.uses_history:
             return
-        saved = self._saved_history
-        self._resize_history(state)
-        if saved is None:
-            return
-        h = state.history
-        d = state.to_numpy()
-        nbr = self.grid.neighbours.to_numpy()
-        cnt = self.grid.neighbour_count.to_numpy()
-        pid = d["particle_id"]
-        pair = np.zeros(h["pair_history"].shape + (3,))
-        partner = -np.ones(h["pair_history_partner"].shape, dtype=np.int32)
-        for i in range(state.n_particles):
-            old = {int(p): saved["pair_history"][i, e] for e, p in enumerate(saved["pair_history_partner"][i]) if p >= 0}
-            for e in range(cnt[i]):
-                p = int(pid[nbr[i, e]])
-                partner[i, e] = p
-                if p in old:
-                    pair[i, e] = old[p]
-        h["pair_history"].from_numpy(pair)
-        h["pair_history_partner"].from_numpy(partner)
-        h["wall_history"].from_numpy(np.ascontiguousarray(saved["wall_history"]))
-        h["body_history"].from_numpy(np.ascontiguousarray(saved["body_history"]))
-
-    def _resize_history(self, state: State) -> None:
-        h = state.history
         n = max(state.n_particles, 1)
-        if h["pair_history"].shape[1] != self.grid.capacity:
-            h["pair_history"] = ti.Vector.ndarray(3, ti.f64, shape=(n, self.grid.capacity))
-            h["pair_history_partner"] = ti.ndarray(ti.i32, shape=(n, self.grid.capacity))
-            h["pair_history"].fill(0)
-            h["pair_history_partner"].fill(-1)
+        h = state.history
+        h["pair_history"] = ti.Vector.ndarray(3, ti.f64, shape=(n, self.grid.capacity))
+        saved = self._saved_history
+        pair = np.zeros((n, self.grid.capacity, 3))
+        if saved is not None:
+            k = min(self.grid.capacity, saved["pair_history"].shape[1])
+            pair[:state.n_particles, :k] = saved["pair_history"][:state.n_particles, :k]
+            for key in ("wall_history", "body_history"):
+                arr = np.zeros(h[key].shape + (3,))
+                arr[:state.n_particles] = saved[key][:state.n_particles]
+                h[key].from_numpy(arr)
+        h["pair_history"].from_numpy(pair)
 
     def _ensure_bound(self, state: State) -> None:
         if self._bound != (id(state), state.version):
@@ -426,11 +407,8 @@ class Engine:
             old_hist = state.history
             g.neighbours = ti.ndarray(ti.i32, shape=old_nbr.shape)
             g.neighbour_count = ti.ndarray(ti.i32, shape=old_count.shape)
-            if not getattr(self, "_have_list", False):
-                old_count.fill(0)
             g.build(state.position, state.radius, state.position_at_build)
             new_hist = {"pair_history": ti.Vector.ndarray(3, ti.f64, shape=(max(n, 1), g.capacity)),
-                        "pair_history_partner": old_hist["pair_history_partner"],
                         "wall_history": ti.Vector.ndarray(3, ti.f64, shape=old_hist["wall_history"].shape),
                         "body_history": ti.Vector.ndarray(3, ti.f64, shape=old_hist["body_history"].shape)}
             remap_history(g.order, n, state.particle_id, old_nbr, old_count, old_hist["pair_history"],
@@ -438,7 +416,6 @@ class Engine:
                           g.neighbour_count, new_hist["pair_history"], new_hist["wall_history"],
                           new_hist["body_history"])
             state.history = new_hist
-            self._have_list = True
         else:
             g.build(state.position, state.radius, state.position_at_build)
         state.build_valid = True

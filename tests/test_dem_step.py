@@ -1,0 +1,239 @@
+"""The engine: forces against an independent brute-force NumPy evaluation, bitwise reproducibility (threads,
+restart), neighbour-list overflow growth, body wrench balance, input validation and blow-up detection."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import dem.runtime
+
+
+@pytest.fixture(scope="session")
+def taichi_runtime():
+    return dem.runtime.init("cpu")
+
+
+def _dense_system(n_side=(7, 7, 6), seed=0, with_body=True, capacities=None, tangential="coulomb_nohistory"):
+    from dem.model import Container, ContactLaw, Material, Model
+    from dem.state import ParticleArrays, State
+    from dem.step import Engine
+    rng = np.random.default_rng(seed)
+    idx = np.stack(np.meshgrid(*[np.arange(k) for k in n_side], indexing="ij"), -1).reshape(-1, 3)
+    # Spacing below 2R: most neighbours overlap slightly; some particles overlap the walls.
+    pos = 0.0029 + idx * 0.00595 + rng.uniform(-2e-4, 2e-4, idx.shape)
+    rng.shuffle(pos)
+    radius = 0.003 * rng.uniform(0.98, 1.02, pos.shape[0])
+    pa = ParticleArrays.from_density(pos, radius, 1060.0, velocity=rng.normal(0, 0.2, pos.shape),
+                                     angular_velocity=rng.normal(0, 20, pos.shape))
+    model = Model(material=Material(restitution=0.6),
+                  particle_particle=ContactLaw(friction=0.15, x_gamma_t=0.8, tangential=tangential),
+                  particle_wall=ContactLaw(friction=0.3, x_gamma_t=1.3, tangential=tangential),
+                  particle_body=ContactLaw(friction=0.4, x_gamma_t=0.5, tangential=tangential),
+                  container=Container((0, 0, 0), (0.042, 0.042, 0.1)), dt=1e-5)
+    half = [[0.008, 0.004, 0.003]] if with_body else None
+    state = State.from_particles(pa, body_half_extents=half)
+    engine = Engine(model, capacities)
+    if with_body:
+        a = 0.3
+        rot = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+        engine.set_bodies(state, [[0.021, 0.02, 0.02]], [rot], [[0.05, 0, 0]], [[0, 0, 2.0]])
+    return engine, state, model
+
+
+def _brute_force(engine, state, model):
+    """Forces and torques by an independent O(N^2) NumPy evaluation of every contact."""
+    from dem import contact
+    d = state.to_numpy()
+    x, v, w, r, m = d["position"], d["velocity"], d["angular_velocity"], d["radius"], d["mass"]
+    n = x.shape[0]
+    rows = [contact.law_row(law, model.material, against) for law, against in model.laws(state.n_bodies)]
+    force = m[:, None] * np.array(model.gravity)
+    torque = np.zeros((n, 3))
+    i, j = np.nonzero(~np.eye(n, dtype=bool))
+    f, t = contact.pair_force_np(x[i], v[i], w[i], r[i], m[i], x[j], v[j], w[j], r[j], m[j], rows[0])
+    np.add.at(force, i, f)
+    np.add.at(torque, i, t)
+    for row in model.container.planes():
+        s = (x - row[:3]) @ row[3:]
+        nrm = np.broadcast_to(row[3:], x.shape)
+        f, t = contact.rigid_force_np(x, v, w, r, m, x - s[:, None] * nrm, nrm, r - s, np.zeros_like(x), rows[1])
+        force += f
+        torque += t
+    body_f, body_t = np.zeros((state.n_bodies, 3)), np.zeros((state.n_bodies, 3))
+    for b in range(state.n_bodies):
+        c, rot = d["body_position"][b], d["body_rotation"][b]
+        delta, nrm, q = contact.box_geometry_np(x, r, np.broadcast_to(c, x.shape), np.broadcast_to(rot, (n, 3, 3)),
+                                                np.broadcast_to(d["body_half_extents"][b], x.shape))
+        vs = d["body_velocity"][b] + np.cross(d["body_angular_velocity"][b], q - c)
+        f, t = contact.rigid_force_np(x, v, w, r, m, q, nrm, delta, vs, rows[2 + b])
+        force += f
+        torque += t
+        body_f[b] = -f.sum(axis=0)
+        body_t[b] = np.cross(q - c, -f).sum(axis=0)
+    return force, torque, body_f, body_t
+
+
+def test_forces_match_brute_force(taichi_runtime):
+    engine, state, model = _dense_system()
+    engine.prepare(state)          # computes F(0) through the grid, the Verlet list and the kernels
+    stats = engine.overlap_stats(state)
+    assert stats["contacts"] > state.n_particles      # a dense, overlapping system
+    f_ref, t_ref, bf_ref, bt_ref = _brute_force(engine, state, model)
+    scale = np.abs(f_ref).max()
+    np.testing.assert_allclose(state.force.to_numpy(), f_ref, rtol=1e-9, atol=1e-11 * scale)
+    np.testing.assert_allclose(state.torque.to_numpy(), t_ref, rtol=1e-9, atol=1e-11 * scale * 0.003)
+    bf, bt = engine.body_wrenches(state)
+    assert np.abs(bf_ref).max() > 0
+    np.testing.assert_allclose(bf, bf_ref, rtol=1e-9, atol=1e-11 * scale)
+    np.testing.assert_allclose(bt, bt_ref, rtol=1e-9, atol=1e-11 * scale * 0.01)
+    # And after some steps with rebuilds and memory reordering, still the same forces.
+    engine.step(state, 150)
+    assert engine.rebuilds >= 2
+    f_ref, t_ref, _, _ = _brute_force(engine, state, model)
+    # state.force is F(t) evaluated with the half-step velocities; recompute from the current arrays:
+    d = state.to_numpy()
+    d["forces_valid"] = np.array(False)
+    d["build_valid"] = np.array(False)
+    from dem.state import State
+    fresh = State.from_numpy(d)
+    engine.prepare(fresh)
+    f_ref, t_ref, _, _ = _brute_force(engine, fresh, model)
+    np.testing.assert_allclose(fresh.force.to_numpy(), f_ref, rtol=1e-9, atol=1e-11 * np.abs(f_ref).max())
+
+
+def test_neighbour_overflow_grows_and_gives_same_forces(taichi_runtime):
+    from dem.step import Capacities
+    engine, state, _ = _dense_system(with_body=False, capacities=Capacities(neighbours_per_particle=2))
+    engine.prepare(state)
+    assert engine.grid.grow_events >= 1 and engine.grid.capacity > 2
+    ref_engine, ref_state, _ = _dense_system(with_body=False)
+    ref_engine.prepare(ref_state)
+    assert np.array_equal(state.force.to_numpy(), ref_state.force.to_numpy())
+
+
+def test_restart_is_bitwise_exact(taichi_runtime):
+    from dem.state import State
+    from dem.step import Engine
+    engine, state, model = _dense_system()
+    engine.step(state, 120)
+    snapshot = state.to_numpy()
+    engine.step(state, 120)
+    unsplit = state.to_numpy()
+    restarted = State.from_numpy(snapshot)
+    engine2 = Engine(model)
+    d = snapshot
+    engine2.set_bodies(restarted, d["body_position"], d["body_rotation"], d["body_velocity"],
+                       d["body_angular_velocity"])
+    engine2.step(restarted, 120)
+    split = restarted.to_numpy()
+    assert engine.rebuilds >= 3
+    for key in unsplit:
+        assert np.array_equal(unsplit[key], split[key]), key
+
+
+def test_restart_is_bitwise_exact_with_mindlin_history(taichi_runtime):
+    from dem.state import State
+    from dem.step import Engine
+    engine, state, model = _dense_system(tangential="mindlin")
+    engine.step(state, 100)
+    snapshot = state.to_numpy()
+    assert np.abs(snapshot["pair_history"]).max() > 0
+    engine.step(state, 100)
+    unsplit = state.to_numpy()
+    restarted = State.from_numpy(snapshot)
+    engine2 = Engine(model)
+    engine2.step(restarted, 100)
+    split = restarted.to_numpy()
+    for key in unsplit:
+        assert np.array_equal(unsplit[key], split[key]), key
+
+
+def test_body_wrench_balances_particle_forces(taichi_runtime):
+    """With gravity off and no wall contact, pair forces cancel: sum F_particles = -F_body and angular
+    momentum balance holds about the origin."""
+    from dem.model import Container, Model
+    engine, state, model = _dense_system()
+    model = model.replace(gravity=(0.0, 0.0, 0.0), container=Container((-1, -1, -1), (1, 1, 1)))
+    from dem.step import Engine
+    engine2 = Engine(model)
+    d = state.to_numpy()
+    engine2.set_bodies(state, d["body_position"], d["body_rotation"], d["body_velocity"], d["body_angular_velocity"])
+    engine2.prepare(state)
+    d = state.to_numpy()
+    bf, bt = engine2.body_wrenches(state)
+    total = d["force"].sum(axis=0)
+    scale = np.abs(d["force"]).max()
+    np.testing.assert_allclose(total, -bf[0], atol=1e-10 * scale)
+    l_particles = (np.cross(d["position"], d["force"]) + d["torque"]).sum(axis=0)
+    l_body = bt[0] + np.cross(d["body_position"][0], bf[0])
+    np.testing.assert_allclose(l_particles, -l_body, atol=1e-10 * scale * 0.05)
+
+
+def test_threads_bitwise_identical(tmp_path):
+    """The same busy system with 1 and 2 CPU threads, in spawned processes: identical bytes."""
+    code = ("import sys, numpy as np, dem.runtime as rt; rt.init('cpu', int(sys.argv[1]));"
+            "from dem.verify import reproducibility_case as c; np.savez(sys.argv[2], **c(steps=200, "
+            "tangential=sys.argv[3]))")
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    results = {}
+    for tangential in ("coulomb_nohistory", "mindlin"):
+        for threads in (1, 2):
+            out = tmp_path / f"{tangential}_{threads}.npz"
+            subprocess.run([sys.executable, "-c", code, str(threads), str(out), tangential], check=True, env=env,
+                           timeout=300)
+            results[tangential, threads] = np.load(out)
+        a, b = results[tangential, 1], results[tangential, 2]
+        assert int(a["rebuilds"]) >= 2
+        assert np.abs(a["body_force_series"]).max() > 0
+        for key in a.files:
+            assert a[key].tobytes() == b[key].tobytes(), (tangential, key)
+
+
+def test_bad_inputs_are_refused_before_work(taichi_runtime):
+    from dem.model import Model
+    from dem.state import ParticleArrays, State
+    from dem.step import Engine
+    with pytest.raises(ValueError, match="radius"):
+        ParticleArrays.from_density([[0.01, 0.01, 0.01]], -0.003, 1060.0)
+    with pytest.raises(ValueError, match="density"):
+        ParticleArrays.from_density([[0.01, 0.01, 0.01]], 0.003, -1.0)
+    outside = State.from_particles(ParticleArrays.from_density([[0.5, 0.01, 0.01]], 0.003, 1060.0))
+    with pytest.raises(ValueError, match="outside the container"):
+        Engine(Model()).prepare(outside)
+    ok = State.from_particles(ParticleArrays.from_density([[0.05, 0.05, 0.01]], 0.003, 1060.0))
+    with pytest.raises(ValueError, match=r"Model\.dt .* too large"):
+        Engine(Model(dt=1e-4)).prepare(ok)
+    engine = Engine(Model())
+    assert engine.prepare(ok) == pytest.approx(Model().max_stable_dt(0.003, 1060.0 * 4 / 3 * np.pi * 0.003**3))
+
+
+def test_health_detects_blow_up(taichi_runtime):
+    from dem.state import State
+    engine, state, _ = _dense_system(with_body=False)
+    engine.step(state, 5)
+    assert engine.health(state) is None
+    d = state.to_numpy()
+    state.velocity[3] = [0.0, float("nan"), 0.0]     # as a blow-up would leave it (load_numpy refuses NaN)
+    pid, reason = engine.health(state)
+    assert pid == int(d["particle_id"][3]) and reason == "non-finite velocity"
+    state.velocity[3] = [0.0, 0.0, 0.0]
+    state.position[5] = [-1.0, 0.01, 0.01]
+    pid, reason = engine.health(state)
+    assert pid == int(d["particle_id"][5]) and "left the container" in reason
+    with pytest.raises(ValueError, match="finite"):
+        d["velocity"][0, 0] = np.inf
+        State.from_numpy(d)
+
+
+def test_kinetic_energy_and_dt(taichi_runtime):
+    engine, state, model = _dense_system(with_body=False)
+    engine.prepare(state)
+    d = state.to_numpy()
+    ke = 0.5 * np.sum(d["mass"] * np.sum(d["velocity"]**2, 1)) + \
+        0.5 * np.sum(0.4 * d["mass"] * d["radius"]**2 * np.sum(d["angular_velocity"]**2, 1))
+    assert engine.kinetic_energy(state) == pytest.approx(ke, rel=1e-12)
+    assert engine.dt == model.dt

@@ -1,0 +1,76 @@
+"""The verification suite (dem.verify): every check must pass; the heavy ones are opt-in (--run-slow)."""
+
+import pytest
+
+import dem.runtime
+
+
+@pytest.fixture(scope="session")
+def taichi_runtime():
+    return dem.runtime.init("cpu")
+
+
+def _assert_all_pass(results, expected_count=None):
+    assert results, "no results"
+    if expected_count is not None:
+        assert len(results) == expected_count
+    for res in results:
+        assert set(res) >= {"name", "measured", "expected", "tolerance", "unit", "passed"}
+        assert res["passed"], res
+
+
+@pytest.mark.parametrize("kind, count", [("pp", 3), ("pw", 3), ("box", 4)])
+def test_hertz_impacts(taichi_runtime, kind, count):
+    from dem.verify import check_hertz
+    _assert_all_pass(check_hertz(kind), count)
+
+
+def test_restitution_at_three_speeds(taichi_runtime):
+    from dem.verify import check_restitution
+    _assert_all_pass(check_restitution(restitutions=(0.5,)), 6)
+
+
+@pytest.mark.slow
+def test_restitution_full_sweep(taichi_runtime):
+    from dem.verify import check_restitution
+    _assert_all_pass(check_restitution(), 24)
+
+
+def test_oblique_impact(taichi_runtime):
+    from dem.verify import check_oblique
+    _assert_all_pass(check_oblique(), 2)
+
+
+def test_incline_roll_and_slide(taichi_runtime):
+    from dem.verify import check_incline
+    _assert_all_pass(check_incline(), 2)
+
+
+def test_momentum_conservation(taichi_runtime):
+    from dem.verify import check_momentum
+    _assert_all_pass(check_momentum(), 2)
+
+
+def test_energy_conservation(taichi_runtime):
+    from dem.verify import check_energy
+    _assert_all_pass(check_energy(), 1)
+
+
+def test_checks_can_fail(taichi_runtime):
+    """A wrong expectation is reported as a failure (the harness is not vacuous)."""
+    from dem.verify import _result
+    assert not _result("x", 1.05, 1.0, 0.02, "m")["passed"]
+    assert not _result("x", float("nan"), 1.0, 0.02, "m")["passed"]
+    assert _result("x", 1.01, 1.0, 0.02, "m")["passed"]
+
+
+def test_run_checks_only_selects(taichi_runtime):
+    from dem.verify import run_checks
+    results = run_checks(only="hertz_pw")
+    assert {r["name"] for r in results} == {"hertz_pw_peak_overlap", "hertz_pw_peak_force", "hertz_pw_contact_time"}
+
+
+@pytest.mark.slow
+def test_packing_fraction(taichi_runtime):
+    from dem.verify import check_packing
+    _assert_all_pass(check_packing())
