@@ -1,6 +1,7 @@
 """Beds: random fill, packing fraction, bed files and the cache (numpy parts; settling is in
 test_dem_bed_settle below, which needs the engine)."""
 
+import dataclasses
 import multiprocessing
 import time
 
@@ -167,3 +168,67 @@ def test_bed_key_depends_on_spec_and_model():
     assert bed_key(spec, "{}") == bed_key(BedSpec(n_particles=10, radius=0.003), "{}")
     assert bed_key(spec, "{}") != bed_key(BedSpec(n_particles=10, radius=0.003, seed=1), "{}")
     assert bed_key(spec, "{}") != bed_key(spec, '{"a":1}')
+
+
+# ------------------------------------------------------------------ settling (real engine)
+@pytest.fixture(scope="session")
+def taichi_runtime():
+    import dem.runtime
+    return dem.runtime.init("cpu")
+
+
+def _small_bed_setup(n=250):
+    radius = 0.003
+    side = 8 * 2 * radius
+    spec = BedSpec(n_particles=n, radius=radius, seed=1, check_every=250)
+    model = bedmod.plastic_sphere_model((side, side), bedmod.container_height_for(spec, side * side, 0.0))
+    return model, spec
+
+
+def test_settle_a_small_bed_then_reuse_it_from_the_cache(taichi_runtime, tmp_path):
+    model, spec = _small_bed_setup()
+    bed, from_cache = bedmod.build_bed(model, spec, cache=tmp_path)
+    assert not from_cache
+    info = bed.info
+    assert info["kinetic_energy_per_particle"] < info["kinetic_energy_threshold"]
+    # settled at least for the free-fall time of the fill column
+    assert info["settle_time"] >= np.sqrt(2 * info["fill_top"] / 9.81)
+    pos, rad = bed.particles["position"], bed.particles["radius"]
+    lower, upper = np.asarray(model.container.lower), np.asarray(model.container.upper)
+    check_inside(pos, rad, lower, upper, open_top=True, tolerance=0.05)
+    # everything fell: the bed is about as high as its solid volume says (0.55-0.66 packing)
+    area = (upper[0] - lower[0]) * (upper[1] - lower[1])
+    solid_height = np.sum(4 / 3 * np.pi * rad**3) / area
+    assert solid_height / 0.66 < info["surface_height"] < solid_height / 0.50 + 2 * rad.max()
+    assert np.max(pos[:, 2]) < info["surface_height"] + rad.max()
+    # small overlaps (soft contacts at rest under a few layers)
+    pairs = cKDTree(pos).query_pairs(2 * rad.max(), output_type="ndarray")
+    overlap = rad[pairs].sum(axis=1) - np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1)
+    assert overlap.max() < 0.01 * 2 * spec.radius
+    np.testing.assert_array_equal(bed.particles["particle_id"], np.arange(spec.n_particles))
+
+    again, from_cache = bedmod.build_bed(model, spec, cache=tmp_path)
+    assert from_cache and again.key == bed.key
+    for name, value in bed.particles.items():
+        assert np.array_equal(again.particles[name], value), name
+    stiffer = model.replace(material=dataclasses.replace(model.material, youngs_modulus=1e8))
+    with pytest.raises(BedFileError, match="youngs_modulus"):
+        load_bed(BedCache(tmp_path).path(bed.key), model_json=bedmod.settling_model_json(stiffer))
+    # the body laws do not change the bed's key
+    other_body = model.replace(particle_body=dataclasses.replace(model.particle_body, friction=0.9))
+    assert bedmod.settling_model_json(other_body) == bedmod.settling_model_json(model)
+
+
+def test_particles_outside_the_container_are_refused_before_settling(taichi_runtime):
+    model, spec = _small_bed_setup(n=20)
+    particles, _ = bedmod.fill_particles(model, spec)
+    particles["position"][5, 0] = -0.01
+    with pytest.raises(ValueError, match="particle 5"):
+        bedmod.make_engine_and_state(model, particles)
+
+
+@pytest.mark.slow
+def test_check_packing_fraction_passes():
+    result = bedmod.check_packing_fraction()
+    assert set(result) == {"name", "measured", "expected", "tolerance", "unit", "passed"}
+    assert result["passed"], result

@@ -169,3 +169,16 @@ def test_real_engine_trajectory_and_xdmf(taichi_runtime, tmp_path):
         by_id = state.to_numpy(by_id=True)
         np.testing.assert_array_equal(f["frames/position"][-1], by_id["position"])
         np.testing.assert_array_equal(f["particles/radius"][()], by_id["radius"])
+
+
+def test_progress_display_is_quiet_off_a_terminal_and_works_on_one(capsys):
+    from dem.progress import ProgressDisplay
+    quiet = ProgressDisplay()  # pytest captures stdout: not a terminal
+    assert not quiet.enabled
+    sim = Simulation(FakeEngine(), FakeState(4), progress=quiet)
+    sim.run(30)
+    assert capsys.readouterr().out == ""
+    shown = ProgressDisplay(enabled=True, updates=3)
+    engine = FakeEngine()
+    Simulation(engine, FakeState(4), progress=shown).run(30)
+    assert sum(engine.steps_called) == 30 and len(engine.steps_called) >= 3

@@ -1,0 +1,86 @@
+"""benchmarks/dem_throughput.py runs and prints sane JSON (a tiny bed; speed is never asserted)."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "dem_throughput.py"
+
+
+def run_script(*args, timeout=600):
+    out = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
+                         timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def check_common(result, n, threads):
+    assert result["particles"] == n and result["threads"] == threads
+    assert np.isfinite(result["particle_steps_per_s"]) and result["particle_steps_per_s"] > 0
+    assert 50 < result["field_bytes_per_particle"] < 5000
+
+
+def test_benchmark_json_on_a_tiny_fill(tmp_path):
+    result = run_script("--particles", "500", "--threads", "1", "--steps", "20", "--warmup", "5",
+                        "--json", "--unsettled", "--cache-dir", str(tmp_path))
+    check_common(result, 500, 1)
+    # RSS of two processes: a positive marginal cost per particle, and not absurd
+    assert result["memory_bytes_per_particle"] is not None
+    assert -5000 < result["memory_bytes_per_particle"] < 20000
+    assert result["settled"] is False and result["steps"] == 20
+
+
+def test_benchmark_rejects_bad_arguments(tmp_path):
+    out = subprocess.run([sys.executable, str(SCRIPT), "--particles", "3", "--json"],
+                         capture_output=True, text=True)
+    assert out.returncode != 0 and "--particles" in out.stderr
+    blocker = tmp_path / "f"
+    blocker.write_text("x")
+    out = subprocess.run([sys.executable, str(SCRIPT), "--particles", "100", "--cache-dir",
+                          str(blocker / "c")], capture_output=True, text=True)
+    assert out.returncode != 0 and "cache-dir" in out.stderr
+
+
+def test_lammps_data_file_round_trips_the_bed(tmp_path):
+    sys.path.insert(0, str(SCRIPT.parent))
+    import dem_throughput as bt
+    from dem.bed import fill_particles
+
+    model, spec = bt.benchmark_bed(200)
+    particles, _ = fill_particles(model, spec)
+    bt.write_lammps_data(tmp_path / "bed.data", particles, model)
+    lines = (tmp_path / "bed.data").read_text().splitlines()
+    start = lines.index("Atoms # sphere") + 2
+    atoms = np.array([[float(v) for v in line.split()] for line in lines[start:start + 200]])
+    np.testing.assert_array_equal(atoms[:, 4:7], particles["position"])
+    np.testing.assert_array_equal(atoms[:, 2], 2 * particles["radius"])
+    np.testing.assert_allclose(atoms[:, 3], 1060.0, rtol=1e-12)
+    cmd = bt.lammps_command(tmp_path / "bed.data", model, 1e-3, 10, 20, 2)
+    assert cmd[0] == "mpirun" and "-np" in cmd and "lmp" in cmd
+    assert cmd[cmd.index("Ewall") + 1] == repr(2 * 5e7 / 1.3)
+
+
+@pytest.mark.skipif(shutil.which("lmp") is None, reason="LAMMPS (lmp) not installed")
+def test_benchmark_vs_lammps_on_a_tiny_fill(tmp_path):
+    result = run_script("--particles", "300", "--threads", "1", "--steps", "20", "--warmup", "5",
+                        "--json", "--unsettled", "--no-memory", "--vs-lammps", "--cache-dir", str(tmp_path))
+    check_common(result, 300, 1)
+    assert result["lammps"]["particle_steps_per_s"] > 0 and result["lammps"]["steps"] == 20
+    assert result["ratio_vs_lammps"] == pytest.approx(
+        result["particle_steps_per_s"] / result["lammps"]["particle_steps_per_s"])
+
+
+@pytest.mark.slow
+def test_benchmark_on_a_settled_bed(tmp_path):
+    result = run_script("--particles", "500", "--threads", "2", "--steps", "200", "--json",
+                        "--cache-dir", str(tmp_path))
+    check_common(result, 500, 2)
+    assert result["settled"] and not result["from_cache"]
+    again = run_script("--particles", "500", "--threads", "1", "--steps", "50", "--json", "--no-memory",
+                       "--cache-dir", str(tmp_path))
+    assert again["from_cache"] and again["bed_key"] == result["bed_key"]
