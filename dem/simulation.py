@@ -24,6 +24,21 @@ The checkpoint (:mod:`dem.checkpoint`) stores ``state.to_numpy()`` and the step 
 ``extra_state``: the dict returned by the ``extra_state`` callable given to the simulation
 (the robot's momentum, gait phase, ...). :meth:`Simulation.from_checkpoint` restores the
 particles and returns that dict for the caller to restore its own state.
+
+Example (a run that writes frames, checkpoints, and later resumes)::
+
+    engine, state = Engine(model), State.from_particles(particles)
+    writer = TrajectoryWriter("run/traj.h5", fields=("position", "velocity"), every=1000)
+    sim = Simulation(engine, state, observers=[writer], checkpoint_path="run/checkpoint.h5",
+                     checkpoint_every=10_000, extra_state=lambda: {"robot": robot_state_dict()})
+    sim.run(200_000)
+    sim.close()
+    # later, in a new process:
+    sim, extra = Simulation.from_checkpoint(
+        Engine(model), None, "run/checkpoint.h5", checkpoint_every=10_000,
+        observers=[TrajectoryWriter("run/traj.h5", every=1000, append=True)])
+    restore_robot(extra["robot"])
+    sim.run(100_000)
 """
 
 from __future__ import annotations
@@ -240,7 +255,8 @@ class Simulation:
 
     @classmethod
     def from_checkpoint(cls, engine, state, path: str | os.PathLike, **kwargs) -> tuple["Simulation", dict]:
-        """Load checkpoint ``path`` into ``state`` (a device state of ``engine``); resume from it.
+        """Load checkpoint ``path`` into ``state`` (a device state of the right size, or None for a
+        new ``dem.state.State``); resume from it.
 
         Returns ``(simulation, extra_state)``: the caller restores its own state from
         ``extra_state``. ``kwargs`` go to :class:`Simulation` (observers, checkpointing, ...);
@@ -249,7 +265,11 @@ class Simulation:
         sim_probe = cls.__new__(cls)
         sim_probe.engine = engine
         checkpoint = read_checkpoint(path, model_json=Simulation.model_json.fget(sim_probe) or None)
-        state.load_numpy(checkpoint.state)
+        if state is None:
+            from dem.state import State
+            state = State.from_numpy(checkpoint.state)
+        else:
+            state.load_numpy(checkpoint.state)
         kwargs.setdefault("checkpoint_path", path)
         sim = cls(engine, state, step=checkpoint.step, **kwargs)
         sim.last_checkpoint_step = checkpoint.step

@@ -129,11 +129,11 @@ def test_real_engine_split_run_equals_unsplit_bitwise(taichi_runtime, tmp_path):
                        extra_state=lambda: {"gait_phase": 0.125})
     first.run(170)
     # a fresh engine and state, as a new process would have them
-    fresh_state = State.from_numpy(state1.to_numpy())
-    second, extra = Simulation.from_checkpoint(Engine(model), fresh_state, tmp_path / "c.h5", progress=None)
+    second, extra = Simulation.from_checkpoint(Engine(model), None, tmp_path / "c.h5", progress=None)
+    assert isinstance(second.state, State) and second.state is not state1
     assert second.step == 170 and extra == {"gait_phase": 0.125}
     second.run(230)
-    result = fresh_state.to_numpy()
+    result = second.state.to_numpy()
     assert set(result) == set(reference)
     for name in reference:
         assert np.array_equal(result[name], reference[name]), name
@@ -182,3 +182,13 @@ def test_progress_display_is_quiet_off_a_terminal_and_works_on_one(capsys):
     engine = FakeEngine()
     Simulation(engine, FakeState(4), progress=shown).run(30)
     assert sum(engine.steps_called) == 30 and len(engine.steps_called) >= 3
+
+
+def test_checkpoint_of_another_model_is_refused(tmp_path):
+    from dem_fakes import FakeModel
+    sim = Simulation(FakeEngine(FakeModel(dt=1e-3)), FakeState(4), checkpoint_path=tmp_path / "c.h5",
+                     progress=None)
+    sim.run(5)
+    with pytest.raises(CheckpointError, match="other model"):
+        Simulation.from_checkpoint(FakeEngine(FakeModel(dt=2e-3)), FakeState(4), tmp_path / "c.h5",
+                                   progress=None)
