@@ -106,3 +106,20 @@ def test_atomic_path_leaves_old_file_on_error(tmp_path):
 def test_canonical_hash_is_order_independent_and_exact():
     assert canonical_json({"b": 1, "a": (0.1, 2)}) == canonical_json({"a": [0.1, 2], "b": 1})
     assert stable_hash({"x": 0.1}) != stable_hash({"x": 0.1 + 1e-17 + 1e-16})
+
+
+def test_vtk_xdmf_reader_opens_the_series(tmp_path):
+    """ParaView's XDMF reader (VTK's vtkXdmfReader) reads every frame; skipped without VTK."""
+    xdmf2 = pytest.importorskip("vtkmodules.vtkIOXdmf2")
+    from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline as pipeline
+    state, writer = run_with_writer(tmp_path)
+    reader = xdmf2.vtkXdmfReader()
+    reader.SetFileName(str(writer.xdmf_path))
+    reader.UpdateInformation()
+    times = reader.GetOutputInformation(0).Get(pipeline.TIME_STEPS())
+    np.testing.assert_allclose(times, np.arange(6) * 0.01)
+    reader.UpdateTimeStep(times[-1])
+    grid = reader.GetOutputDataObject(0)
+    assert grid.GetNumberOfPoints() == 12 and grid.GetNumberOfCells() == 12
+    order = np.argsort(state.particle_id)
+    np.testing.assert_allclose(grid.GetPoint(3), state.position[order][3])
