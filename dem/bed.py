@@ -150,6 +150,15 @@ class SettledBed:
     def n_particles(self) -> int:
         return int(self.particles["position"].shape[0])
 
+    def particle_arrays(self):
+        """The bed as :class:`dem.state.ParticleArrays` (copies), e.g. for ``State.from_particles``."""
+        from dem.state import ParticleArrays
+        p = self.particles
+        return ParticleArrays(position=p["position"].copy(), radius=p["radius"].copy(),
+                              mass=p["mass"].copy(), velocity=p["velocity"].copy(),
+                              angular_velocity=p["angular_velocity"].copy(),
+                              particle_id=p["particle_id"].copy())
+
 
 def _finite(x: Any) -> bool:
     try:
@@ -386,7 +395,7 @@ def save_bed(path: str | os.PathLike, bed: SettledBed) -> Path:
     return path
 
 
-REQUIRED_PARTICLE_FIELDS = ("position", "velocity", "angular_velocity", "radius")
+REQUIRED_PARTICLE_FIELDS = ("position", "velocity", "angular_velocity", "radius", "mass", "particle_id")
 
 
 def load_bed(path: str | os.PathLike, *, model_json: str | None = None,
@@ -675,11 +684,6 @@ def build_bed(model, spec: BedSpec, *, cache: "BedCache | str | os.PathLike | bo
     return cache.get_or_build(key, lambda: settle_bed(model, spec, progress=progress),
                               model_json=model_json, spec=spec)
 
-
-def bed_state_arrays(bed: SettledBed) -> dict[str, np.ndarray]:
-    """The bed's particle arrays (for ``dem.state.ParticleArrays(**...)``)."""
-    return {name: bed.particles[name].copy() for name in
-            ("position", "velocity", "angular_velocity", "radius", "mass", "particle_id")}
 
 
 # --------------------------------------------------------------------------------------------
