@@ -165,17 +165,28 @@ def pair_geometry(xi, xj, ri, rj):
 
 @ti.func
 def pair_force(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, params: ti.template(), row, xi_old, dt):
-    """Force and torque on sphere i from sphere j (zero when apart).  Returns (F, T, delta, xi_new)."""
-    delta, n, a_i = pair_geometry(xi, xj, ri, rj)
+    """Force and torque on sphere i from sphere j (zero when apart).  Returns (F, T, delta, xi_new).
+
+    Geometry as :func:`pair_geometry`; the square root is only taken for overlapping pairs."""
+    d = xi - xj
+    d2 = d.dot(d)
+    reach = ri + rj
     force = vec3(0.0, 0.0, 0.0)
     torque = vec3(0.0, 0.0, 0.0)
     xi_new = vec3(0.0, 0.0, 0.0)
-    if delta > 0.0:
+    delta = 0.0
+    if d2 < reach * reach:
+        dist = ti.sqrt(d2)
+        delta = reach - dist
+        n = vec3(0.0, 0.0, 1.0)
+        if dist > 0.0:
+            n = d / dist
+        a_i = ri - 0.5 * delta
         a_j = rj - 0.5 * delta
         arm_i = -(a_i * n)                    # centre i -> contact point
         arm_j = a_j * n                       # centre j -> contact point
         v_rel = (vi + wi.cross(arm_i)) - (vj + wj.cross(arm_j))
-        r_star = ri * rj / (ri + rj)
+        r_star = ri * rj / reach
         m_star = mi * mj / (mi + mj)
         force, f_n, xi_new = contact_force(params, row, n, delta, v_rel, r_star, m_star, xi_old, dt)
         torque = arm_i.cross(force)

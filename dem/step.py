@@ -15,6 +15,9 @@ One call of ``Engine.step(state)`` advances t -> t + dt:
        3c. each particle sums its own contacts (gravity, Verlet-list partners in list order, walls in
            ``Container.planes`` order, bodies in index order): no atomics, so results do not depend on threads.
   4. kick:          v += dt/2 F/m,  w += dt/2 T/I.    step += 1, time += dt.
+     (Inside one ``step(state, n)`` call, step 4 runs in the same pass as the next step's 1: the two half kicks
+     are still applied one after the other, so the bits are those of separate passes and a run split into
+     several calls equals the unsplit run.)
 
 A caller integrating rigid bodies consistently with the particles does, per step:
   body kick(dt/2, its last wrench) + drift -> ``set_bodies(pose(t+dt), twist)`` -> ``step(state)`` ->
@@ -73,19 +76,40 @@ def kick_drift(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtyp
                w: ti.types.ndarray(dtype=vec3, ndim=1), f: ti.types.ndarray(dtype=vec3, ndim=1),
                t: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
                m: ti.types.ndarray(ndim=1), x_build: ti.types.ndarray(dtype=vec3, ndim=1), n: ti.i32,
-               dt: ti.f64) -> ti.f64:
-    """Step 1: half kick and drift; returns max |x - x_build|^2 (an order-free reduction)."""
+               dt: ti.f64, kicks: ti.i32) -> ti.f64:
+    """Step 1 (``kicks`` = 1), or step 4 of the previous step fused with step 1 (``kicks`` = 2: the two half
+    kicks are applied one after the other, so the bits equal those of separate passes).
+    Returns max |x - x_build|^2 (an order-free reduction)."""
     largest = 0.0
     for i in range(n):
         h = 0.5 * dt / m[i]
-        vi = v[i] + h * f[i]
+        hr = h / (0.4 * r[i] * r[i])
+        fi = f[i]
+        ti_ = t[i]
+        vi = v[i] + h * fi
+        wi = w[i] + hr * ti_
+        if kicks == 2:
+            vi = vi + h * fi
+            wi = wi + hr * ti_
         v[i] = vi
-        w[i] = w[i] + (h / (0.4 * r[i] * r[i])) * t[i]
+        w[i] = wi
         xi = x[i] + dt * vi
         x[i] = xi
         d = xi - x_build[i]
         ti.atomic_max(largest, d.dot(d))
     return largest
+
+
+@ti.kernel
+def half_kick(v: ti.types.ndarray(dtype=vec3, ndim=1), w: ti.types.ndarray(dtype=vec3, ndim=1),
+              f: ti.types.ndarray(dtype=vec3, ndim=1), t: ti.types.ndarray(dtype=vec3, ndim=1),
+              r: ti.types.ndarray(ndim=1), m: ti.types.ndarray(ndim=1), n: ti.i32, dt: ti.f64):
+    """Step 4 alone (at the end of an ``Engine.step`` call)."""
+    for i in range(n):
+        h = 0.5 * dt / m[i]
+        hr = h / (0.4 * r[i] * r[i])
+        v[i] = v[i] + h * f[i]
+        w[i] = w[i] + hr * t[i]
 
 
 @ti.func
@@ -107,7 +131,7 @@ def body_surface(i, b, x, r, body_x: ti.template(), body_rot: ti.template(), bod
 
 
 @ti.kernel
-def forces_and_kick(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtype=vec3, ndim=1),
+def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtype=vec3, ndim=1),
                     w: ti.types.ndarray(dtype=vec3, ndim=1), f: ti.types.ndarray(dtype=vec3, ndim=1),
                     t: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
                     m: ti.types.ndarray(ndim=1), n: ti.i32,
@@ -120,8 +144,8 @@ def forces_and_kick(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray
                     body_f: ti.types.ndarray(dtype=vec3, ndim=1), body_t: ti.types.ndarray(dtype=vec3, ndim=1),
                     pair_hist: ti.types.ndarray(dtype=vec3, ndim=2), wall_hist: ti.types.ndarray(dtype=vec3, ndim=2),
                     body_hist: ti.types.ndarray(dtype=vec3, ndim=2),
-                    gravity: vec3, dt: ti.f64, kick: ti.i32, history: ti.template()):
-    """Step 3 (3b then 3c) and, when ``kick`` is 1, step 4."""
+                    gravity: vec3, dt: ti.f64, history: ti.template()):
+    """Step 3: 3b (body wrenches) then 3c (particle forces)."""
     # 3b: body wrenches, fixed-order reduction (blocks of BODY_BLOCK particles, then blocks in order).
     if n_bodies > 0:
         n_blocks = (n + BODY_BLOCK - 1) // BODY_BLOCK
@@ -200,12 +224,6 @@ def forces_and_kick(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray
                 body_hist[i, b] = vec3(0.0, 0.0, 0.0)
         f[i] = fi
         t[i] = ti_
-    # 4: second half kick.
-    if kick == 1:
-        for i in range(n):
-            h = 0.5 * dt / m[i]
-            v[i] = v[i] + h * f[i]
-            w[i] = w[i] + (h / (0.4 * r[i] * r[i])) * t[i]
 
 
 @ti.kernel
@@ -343,7 +361,7 @@ class Engine:
             self.grid.neighbour_count.fill(0)     # no previous list: no history to carry over
             self._rebuild(state)
         if not state.forces_valid:
-            self._forces(state, kick=False)
+            self._forces(state)
             state.forces_valid = True
 
     def _ensure_history(self, state: State) -> None:
@@ -422,20 +440,19 @@ class Engine:
         self.rebuilds += 1
 
     # ------------------------------------------------------------------------------------------ forces
-    def _forces(self, state: State, kick: bool) -> None:
+    def _forces(self, state: State) -> None:
         g = self.grid
         if self.uses_history:
             h = state.history
             pair, wall, body = h["pair_history"], h["wall_history"], h["body_history"]
         else:
             pair = wall = body = self._dummy_hist
-        forces_and_kick(state.position, state.velocity, state.angular_velocity, state.force, state.torque,
+        compute_forces(state.position, state.velocity, state.angular_velocity, state.force, state.torque,
                         state.radius, state.mass, state.n_particles, g.neighbours, g.neighbour_count, self._params,
                         self._planes, self._planes_np.shape[0], state.body_position, state.body_rotation,
                         self._body_half(state), state.body_velocity, state.body_angular_velocity, state.n_bodies,
                         self._body_pf, self._body_pt, state.body_force, state.body_torque, pair, wall, body,
-                        ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, 1 if kick else 0,
-                        self.uses_history)
+                        ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, self.uses_history)
 
     def _body_half(self, state: State):
         key = (id(state), state.version)
@@ -459,17 +476,21 @@ class Engine:
         """Advance ``n_steps`` velocity-Verlet steps in the order of the module docstring."""
         self._ensure_bound(state)
         limit = (0.5 * self.skin) ** 2
-        g = self.grid
         dt = self.dt
-        for _ in range(int(n_steps)):
+        n_steps = int(n_steps)
+        for k in range(n_steps):
+            # Step 4 of the previous step is fused into this pass (kicks=2) except at the start of the call.
             moved = kick_drift(state.position, state.velocity, state.angular_velocity, state.force, state.torque,
-                               state.radius, state.mass, state.position_at_build, state.n_particles, dt)
+                               state.radius, state.mass, state.position_at_build, state.n_particles, dt,
+                               1 if k == 0 else 2)
             if not (moved <= limit):   # also rebuilds (and so surfaces) non-finite positions
                 self._rebuild(state)
-            self._forces(state, kick=True)
+            self._forces(state)
             state.step += 1
             state.time += dt
-        del g
+        if n_steps > 0:
+            half_kick(state.velocity, state.angular_velocity, state.force, state.torque, state.radius, state.mass,
+                      state.n_particles, dt)
 
     def set_bodies(self, state: State, positions, rotations, velocities=None, angular_velocities=None) -> None:
         """Set every body's pose and twist (world frame) for the next force evaluations (step 3a).

@@ -1,0 +1,132 @@
+"""Speed of the DEM core step, with a breakdown of where the time goes.
+
+    python benchmarks/dem_step_speed.py --particles 100000 --threads 2 --steps 200 [--bed cache|fcc]
+
+--bed cache (default when available): the settled benchmark bed of ``benchmarks/dem_throughput.py`` from the bed
+    cache (d = 6 mm +- 2 %, rho = 1060, E = 5e7, nu = 0.3, e = 0.5, mu = 0.1, dt = 1e-5, ~0.105 m deep);
+    it is NOT settled here (use dem_throughput.py once to fill the cache).
+--bed fcc: a dense packing made on the spot: spheres (+- 2 % radii) on a face-centred cubic lattice with
+    nearest-neighbour spacing 2.04 R_mean, in a box of the same footprint rule, let fall for ``--warmup`` steps
+    under gravity.  About 12 neighbours per sphere in the Verlet list (a settled bed has fewer contacts): a
+    pessimistic stand-in.
+
+Prints one JSON object: particle_steps_per_s of ``Engine.step`` and the seconds per step of its parts
+(kick+drift pass, force pass, neighbour rebuild + reorder), the mean Verlet-list length, rebuilds, and the
+engine's own count of device bytes per particle.
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+
+def fcc_particles(n, radius=0.003, depth=0.105, seed=0):
+    spacing = 2.04 * radius
+    a = spacing * math.sqrt(2.0)                       # cubic cell edge, 4 spheres per cell
+    layers = max(int(depth / (a / 2)), 1)
+    per_layer = n / layers
+    side = math.sqrt(per_layer / 2.0) * a               # 2 spheres per (a x a) per half-cell layer
+    cells = max(int(math.ceil(side / a)), 1)
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    idx = np.stack(np.meshgrid(np.arange(cells), np.arange(cells), np.arange(layers // 2 + 2), indexing="ij"),
+                   -1).reshape(-1, 3)
+    pos = ((idx[:, None, :] + base[None]) * a).reshape(-1, 3)
+    pos = pos[np.lexsort((pos[:, 0], pos[:, 1], pos[:, 2]))][:n] + 1.02 * radius
+    rng = np.random.default_rng(seed)
+    rad = radius * rng.uniform(0.98, 1.02, pos.shape[0])
+    upper = (cells * a + 0.5 * radius, cells * a + 0.5 * radius, pos[:, 2].max() + 0.05)
+    return pos, rad, upper
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--particles", type=int, default=100_000)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--warmup", type=int, default=100)
+    p.add_argument("--arch", default="cpu")
+    p.add_argument("--bed", choices=("cache", "fcc"), default="cache")
+    args = p.parse_args()
+
+    from dem import runtime
+    runtime.init(args.arch, threads=args.threads)
+    import taichi as ti
+
+    from dem.model import Container, ContactLaw, Material, Model
+    from dem.state import ParticleArrays, State
+    from dem.step import Engine, compute_forces, kick_drift  # noqa: F401
+
+    if args.bed == "cache":
+        import dem.bed as bedmod
+        from dem_throughput import benchmark_bed
+        model, spec = benchmark_bed(args.particles, 0)
+        cache = bedmod.BedCache(bedmod.default_cache_dir())
+        model_json = bedmod.settling_model_json(model)
+        key = bedmod.bed_key(spec, model_json)
+        if not cache.path(key).exists():
+            raise SystemExit(f"no cached settled bed for {args.particles} particles (key {key}); run "
+                             "benchmarks/dem_throughput.py once, or use --bed fcc")
+        bed = bedmod.load_bed(cache.path(key), model_json=model_json, spec=spec)
+        parts = bed.particles
+        pa = ParticleArrays(position=parts["position"], radius=parts["radius"], mass=parts["mass"],
+                            velocity=parts.get("velocity"), angular_velocity=parts.get("angular_velocity"),
+                            particle_id=parts.get("particle_id"))
+    else:
+        pos, rad, upper = fcc_particles(args.particles)
+        model = Model(material=Material(5e7, 0.3, 1060.0, 0.5), particle_particle=ContactLaw(friction=0.1),
+                      particle_wall=ContactLaw(friction=0.1), particle_body=ContactLaw(friction=0.4),
+                      container=Container((0, 0, 0), upper), dt=1e-5)
+        pa = ParticleArrays.from_density(pos, rad, 1060.0)
+    state = State.from_particles(pa)
+    engine = Engine(model)
+    t0 = time.perf_counter()
+    engine.prepare(state)
+    engine.step(state, args.warmup)
+    ti.sync()
+    setup = time.perf_counter() - t0
+    r0 = engine.rebuilds
+    t0 = time.perf_counter()
+    engine.step(state, args.steps)
+    ti.sync()
+    total = time.perf_counter() - t0
+    rebuilds = engine.rebuilds - r0
+    n = state.n_particles
+
+    def timed(fn, reps):
+        fn()
+        ti.sync()
+        t = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        ti.sync()
+        return (time.perf_counter() - t) / reps
+
+    reps = max(args.steps // 4, 5)
+    force_s = timed(lambda: engine._forces(state), reps)
+    drift_s = timed(lambda: kick_drift(state.position, state.velocity, state.angular_velocity, state.force,
+                                       state.torque, state.radius, state.mass, state.position_at_build, n, 0.0, 2),
+                    reps)
+    rebuild_s = timed(lambda: engine._rebuild(state), max(reps // 5, 3))
+    counts = engine.grid.neighbour_count.to_numpy()[:n]
+    stats = engine.overlap_stats(state)
+    print(json.dumps({
+        "particles": n, "threads": args.threads, "arch": runtime.settings()["actual_arch"], "bed": args.bed,
+        "steps": args.steps, "seconds": total, "particle_steps_per_s": n * args.steps / total,
+        "seconds_per_step": total / args.steps, "force_pass_s": force_s, "kick_drift_pass_s": drift_s,
+        "rebuild_s": rebuild_s, "rebuilds_in_timed_steps": rebuilds,
+        "mean_verlet_neighbours": float(counts.mean()), "contacts_per_particle": 2 * stats["contacts"] / n,
+        "mean_overlap_over_diameter": stats["mean_overlap_over_diameter"],
+        "engine_bytes_per_particle": engine.memory_bytes_per_particle(state), "setup_s": setup}))
+
+
+if __name__ == "__main__":
+    main()
