@@ -1,7 +1,8 @@
 """The ``sandswim`` command line: thin argument parsing over the library.
 
 Subcommands: ``connection`` (a connection field to HDF5), ``predict`` (one gait's displacement per cycle),
-``figures`` (the paper's RFT figures), ``verify`` (the DEM verification suite). Bad input ends with a one-line
+``figures`` (the paper's RFT figures), ``verify`` (the DEM verification suite), ``swim`` (the robot in a DEM
+bed), ``drag`` (DEM link-drag calibration of a granular law). Bad input ends with a one-line
 ``sandswim: error: ...`` and exit status 2, before any long work.
 """
 
@@ -141,6 +142,74 @@ def cmd_verify(args):
     return 1 if failed else 0
 
 
+_RUN_OVERRIDES = {  # option -> config key path
+    "gait": "gait.name", "amplitude": "gait.amplitude", "direction": "gait.direction",
+    "frequency": "gait.frequency", "cycles": "gait.cycles", "bed_length": "bed.length", "bed_width": "bed.width",
+    "bed_depth": "bed.depth", "particle_diameter": "particles.diameter", "threads": "run.threads",
+    "arch": "run.arch"}
+
+
+def _run_config(args):
+    from validation.config import load_config, merge, parse_overrides
+
+    overrides = {}
+    for option, path in _RUN_OVERRIDES.items():
+        value = getattr(args, option, None)
+        if value is not None:
+            node = overrides
+            *parents, leaf = path.split(".")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = value
+    overrides = merge(overrides, parse_overrides(args.set))
+    return load_config(args.config, overrides)
+
+
+def _add_run_options(p):
+    p.add_argument("config", nargs="?", default=None, help="TOML config (defaults for everything not given)")
+    p.add_argument("--out", default=None, help="run directory (default out/<command>/<config hash>)")
+    p.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override any config key")
+    p.add_argument("--gait", choices=("circle", "figure8", "butterfly"))
+    p.add_argument("--amplitude", type=float)
+    p.add_argument("--direction", choices=("cw", "ccw"))
+    p.add_argument("--frequency", type=float, help="Hz")
+    p.add_argument("--cycles", type=int)
+    p.add_argument("--bed-length", type=float, help="m")
+    p.add_argument("--bed-width", type=float, help="m")
+    p.add_argument("--bed-depth", type=float, help="m")
+    p.add_argument("--particle-diameter", type=float, help="m")
+    p.add_argument("--threads", type=int)
+    p.add_argument("--arch", choices=("cpu", "cuda", "vulkan", "metal"))
+    p.add_argument("--no-cache", action="store_true", help="settle a fresh bed instead of using the bed cache")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def cmd_swim(args):
+    from validation.swim import run_swim
+
+    cfg = _run_config(args)
+    out = Path(args.out) if args.out else Path("out/swim") / cfg.digest()
+    summary = run_swim(cfg, out, cache=not args.no_cache)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        x, y, t = summary["displacement_per_cycle"]
+        print(f"{out}: {summary['cycles']} cycles, mean displacement per cycle (middle-link frame): "
+              f"x {x:+.4f} BL, y {y:+.4f} BL, theta {t:+.4f} rad; inertial number "
+              f"{summary['inertial_number']:.2e}")
+    return 0
+
+
+def cmd_drag(args):
+    from validation.drag import run_drag
+
+    cfg = _run_config(args)
+    out = Path(args.out) if args.out else Path("out/drag") / cfg.digest()
+    summary = run_drag(cfg, out, cache=not args.no_cache)
+    print(json.dumps(summary) if args.json else f"{out}: {json.dumps(summary)}")
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="sandswim", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -166,6 +235,14 @@ def build_parser():
     p.add_argument("--out", default="out/figures")
     p.add_argument("--law", default="plastic-6mm", help="granular law to set beside the viscous one")
     p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser("swim", help="the robot swimming in a DEM bed (one gait)")
+    _add_run_options(p)
+    p.set_defaults(func=cmd_swim)
+
+    p = sub.add_parser("drag", help="DEM drag of one link -> a granular law file")
+    _add_run_options(p)
+    p.set_defaults(func=cmd_drag)
 
     p = sub.add_parser("verify", help="run the DEM verification suite")
     p.add_argument("--json", action="store_true", help="one JSON object per check")

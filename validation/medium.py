@@ -1,0 +1,105 @@
+"""From a run config to the DEM medium: the model, the settled bed, and burying rigid boxes in it.
+
+Coordinates: the bed's open box spans [0, length] x [0, width] x [0, container height] (z up); the settled free
+surface is measured (``SettledBed.info['surface_height']``). Bodies (the robot's links, or one link being
+dragged) are placed with their top ``burial_depth`` below that surface; particles overlapping a body (with a
+small clearance) are removed, then the bed resettles around the held bodies before anything moves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dem.bed import BedSpec, build_bed, container_height_for, particles_for_height
+from dem.model import Container, ContactLaw, Material, Model
+
+#: particles closer than this fraction of their radius to a body surface are removed at burial
+BURIAL_CLEARANCE = 0.05
+
+
+def dem_model(cfg, n_bodies: int = 0) -> Model:
+    """The DEM model of a config: materials, laws, the open box and the time step (0 = derived)."""
+    p, b, r = cfg.particles, cfg.bed, cfg.robot
+    spec = bed_spec(cfg)
+    height = container_height_for(spec, b.length * b.width, b.depth) + b.depth
+    return Model(material=Material(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio,
+                                   density=p.density, restitution=p.restitution),
+                 particle_particle=ContactLaw(friction=p.friction),
+                 particle_wall=ContactLaw(friction=p.wall_friction),
+                 particle_body=ContactLaw(friction=r.friction),
+                 container=Container(lower=(0.0, 0.0, 0.0), upper=(b.length, b.width, height), open_top=True),
+                 dt=None if cfg.run.dt == 0 else cfg.run.dt)
+
+
+def bed_spec(cfg) -> BedSpec:
+    p, b = cfg.particles, cfg.bed
+    radius = 0.5 * p.diameter
+    n = particles_for_height(b.depth, b.length * b.width, radius)
+    return BedSpec(n_particles=n, radius=radius, polydispersity=b.polydispersity, seed=b.seed)
+
+
+def settled_bed(cfg, cache=True, progress=None):
+    """The settled bed of a config (from the bed cache when it is there); returns (bed, from_cache)."""
+    return build_bed(dem_model(cfg), bed_spec(cfg), cache=cache, progress=progress)
+
+
+def box_signed_distance(points, centres, rotations, half_extents):
+    """Signed distance (B, N) from points (N, 3) to oriented boxes (B,): negative inside."""
+    local = np.einsum("bji,bnj->bni", rotations, points[None, :, :] - centres[:, None, :])
+    q = np.abs(local) - half_extents[:, None, :]
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(np.max(q, axis=-1), 0.0)
+    return outside + inside
+
+
+def remove_overlapping(particles: dict, centres, rotations, half_extents, clearance=BURIAL_CLEARANCE):
+    """Particles (dict of arrays) without those that overlap any box; and how many were removed."""
+    pos, rad = particles["position"], particles["radius"]
+    dist = box_signed_distance(pos, np.asarray(centres), np.asarray(rotations), np.asarray(half_extents))
+    keep = np.all(dist > rad * (1.0 + clearance), axis=0)
+    kept = {k: np.asarray(v)[keep] for k, v in particles.items()}
+    kept["particle_id"] = np.arange(int(keep.sum()), dtype=np.int32)  # ids stay 0..N-1
+    return kept, int((~keep).sum())
+
+
+@dataclass
+class BuriedSetup:
+    engine: object
+    state: object
+    surface_height: float
+    removed: int
+    bed_info: dict
+
+
+def bury(cfg, bed, centres, rotations, half_extents, model=None) -> BuriedSetup:
+    """The settled ``bed`` with the boxes placed, overlapping particles removed, resettled for run.resettle_time.
+
+    The bodies are held still while the bed resettles; the returned state has its bodies set at rest.
+    ``model`` defaults to :func:`dem_model` of the config (pass one to fix the time step). Needs
+    ``dem.runtime.init`` first.
+    """
+    from dem.state import ParticleArrays, State
+    from dem.step import Engine
+
+    particles = {k: bed.particles[k] for k in ("position", "velocity", "angular_velocity", "radius", "mass")}
+    kept, removed = remove_overlapping(particles, centres, rotations, half_extents)
+    arrays = ParticleArrays(position=kept["position"], radius=kept["radius"], mass=kept["mass"],
+                            velocity=np.zeros_like(kept["velocity"]),
+                            angular_velocity=np.zeros_like(kept["angular_velocity"]),
+                            particle_id=kept["particle_id"])
+    n_bodies = len(half_extents)
+    model = dem_model(cfg, n_bodies) if model is None else model
+    state = State.from_particles(arrays, body_half_extents=np.asarray(half_extents))
+    engine = Engine(model)
+    engine.set_bodies(state, np.asarray(centres), np.asarray(rotations))
+    dt = engine.prepare(state)
+    n_resettle = int(round(cfg.run.resettle_time / dt))
+    if n_resettle:
+        engine.step(state, n_resettle)
+        problem = engine.health(state)
+        if problem is not None:
+            raise RuntimeError(f"resettling after burial blew up: particle {problem[0]}: {problem[1]}")
+    return BuriedSetup(engine=engine, state=state, surface_height=float(bed.info["surface_height"]),
+                       removed=removed, bed_info=dict(bed.info))
