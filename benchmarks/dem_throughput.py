@@ -110,7 +110,13 @@ def get_bed(args, model, spec):
         particles, _ = bedmod.fill_particles(model, spec)
         return particles, {"settled": False}
     t0 = time.perf_counter()
-    bed, from_cache = bedmod.build_bed(model, spec, cache=args.cache_dir or True)
+
+    def report(step: int, ke_ratio: float) -> None:  # settling can take minutes: say so on a terminal
+        if sys.stderr.isatty():
+            print(f"\rsettling the bed: step {step}, kinetic energy / threshold {ke_ratio:.3g}   ",
+                  end="", file=sys.stderr, flush=True)
+
+    bed, from_cache = bedmod.build_bed(model, spec, cache=args.cache_dir or True, progress=report)
     return bed.particles, {"settled": True, "from_cache": from_cache, "bed_key": bed.key,
                            "bed_seconds": time.perf_counter() - t0,
                            "packing_fraction": bed.info.get("packing_fraction"),

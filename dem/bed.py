@@ -744,5 +744,5 @@ def check_packing_fraction(n_particles: int = 1500, seed: int = 0, cache: Any = 
     bed, _ = build_bed(model, spec, cache=cache)
     measured = float(bed.info["packing_fraction"])
     lo, hi = PACKING_CHECK_EXPECTED
-    return {"name": "bed_packing_fraction", "measured": measured, "expected": f"{lo}-{hi}",
-            "tolerance": 0.0, "unit": "1", "passed": bool(lo <= measured <= hi)}
+    return {"name": "packing_fraction", "measured": measured, "expected": f"{lo}-{hi}",
+            "tolerance": 0.0, "unit": "-", "passed": bool(lo <= measured <= hi)}
