@@ -113,7 +113,7 @@ def main():
     reps = max(args.steps // 4, 5)
     force_s = timed(lambda: engine._forces(state), reps)
     drift_s = timed(lambda: kick_drift(state.position, state.velocity, state.angular_velocity, state.force,
-                                       state.torque, state.radius, state.mass, state.position_at_build, n, 0.0, 2),
+                                       state.torque, state.radius, state.mass, state.position_at_build, n, 0.0, 2, False),
                     reps)
     rebuild_s = timed(lambda: engine._rebuild(state), max(reps // 5, 3))
     counts = engine.grid.neighbour_count.to_numpy()[:n]

@@ -180,14 +180,16 @@ def pair_force(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, params: ti.template(), ro
         delta = reach - dist
         n = vec3(0.0, 0.0, 1.0)
         if dist > 0.0:
-            n = d / dist
+            n = d * (1.0 / dist)              # (-d) * s = -(d * s): still exactly antisymmetric
         a_i = ri - 0.5 * delta
         a_j = rj - 0.5 * delta
         arm_i = -(a_i * n)                    # centre i -> contact point
         arm_j = a_j * n                       # centre j -> contact point
         v_rel = (vi + wi.cross(arm_i)) - (vj + wj.cross(arm_j))
-        r_star = ri * rj / reach
-        m_star = mi * mj / (mi + mj)
+        m_sum = mi + mj
+        inv = 1.0 / (reach * m_sum)           # one division for R* = Ri Rj / (Ri + Rj) and m* = mi mj / (mi + mj)
+        r_star = (ri * rj) * m_sum * inv
+        m_star = (mi * mj) * reach * inv
         force, f_n, xi_new = contact_force(params, row, n, delta, v_rel, r_star, m_star, xi_old, dt)
         torque = arm_i.cross(force)
     return force, torque, delta, xi_new
@@ -276,7 +278,38 @@ def evaluate_boxes(x: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(
         point[k] = q
 
 
+@ti.kernel
+def evaluate_mindlin(xi_old: ti.types.ndarray(dtype=vec3, ndim=1), n: ti.types.ndarray(dtype=vec3, ndim=1),
+                     v_t: ti.types.ndarray(dtype=vec3, ndim=1), f_n: ti.types.ndarray(ndim=1),
+                     k_t: ti.types.ndarray(ndim=1), gamma_t: ti.types.ndarray(ndim=1), mu: ti.f64, dt: ti.f64,
+                     f_t: ti.types.ndarray(dtype=vec3, ndim=1), xi_new: ti.types.ndarray(dtype=vec3, ndim=1)):
+    """:func:`mindlin_tangential` for arrays of contacts."""
+    for k in range(xi_old.shape[0]):
+        f, x = mindlin_tangential(xi_old[k], n[k], v_t[k], f_n[k], mu, k_t[k], gamma_t[k], dt)
+        f_t[k] = f
+        xi_new[k] = x
+
+
 # ------------------------------------------------------------------------------------------------ NumPy twins
+def mindlin_tangential_np(xi_old, n, v_t, f_n, mu, k_t, gamma_t, dt):
+    """NumPy twin of :func:`mindlin_tangential` (arrays (..., 3)): returns (F_t, xi_new)."""
+    xi = xi_old - np.sum(xi_old * n, axis=-1)[..., None] * n
+    old_len = np.linalg.norm(xi_old, axis=-1)
+    new_len = np.linalg.norm(xi, axis=-1)
+    scale = np.where(new_len > 0, old_len / np.where(new_len > 0, new_len, 1.0), 1.0)
+    xi = xi * scale[..., None] + v_t * dt
+    f_t = -k_t[..., None] * xi - gamma_t[..., None] * v_t
+    f_len = np.linalg.norm(f_t, axis=-1)
+    cap = mu * f_n
+    slip = f_len > cap
+    f_t = np.where(slip[..., None], f_t * (cap / np.where(f_len > 0, f_len, 1.0))[..., None], f_t)
+    xi_slip = np.where((k_t > 0)[..., None], -(f_t + gamma_t[..., None] * v_t) / np.where(k_t > 0, k_t, 1.0)[..., None],
+                       0.0)
+    xi = np.where(slip[..., None], xi_slip, xi)
+    return f_t, xi
+
+
+
 def tsuji_alpha_np(e):
     """alpha(e) polynomial (vectorised), 0 at e = 1 exactly."""
     e = np.asarray(e, dtype=float)

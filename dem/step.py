@@ -53,6 +53,8 @@ class Capacities:
     skin: Verlet skin [m]; None = ``skin_fraction`` x the largest diameter.
     max_cells: the grid is coarsened until it has at most max(max_cells, 8 N) cells.
     grid_headroom: how far above an open top the grid extends, in container heights.
+    serial_below: systems with fewer particles run the step's loops serially (a parallel loop costs ~0.1 ms
+        to launch on the CPU backend; the results are bitwise the same either way).
     """
 
     neighbours_per_particle: int = 16
@@ -60,6 +62,7 @@ class Capacities:
     skin_fraction: float = 0.15
     max_cells: int = 2_000_000
     grid_headroom: float = 0.5
+    serial_below: int = 256
 
     def __post_init__(self):
         if int(self.neighbours_per_particle) < 1:
@@ -76,11 +79,12 @@ def kick_drift(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtyp
                w: ti.types.ndarray(dtype=vec3, ndim=1), f: ti.types.ndarray(dtype=vec3, ndim=1),
                t: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
                m: ti.types.ndarray(ndim=1), x_build: ti.types.ndarray(dtype=vec3, ndim=1), n: ti.i32,
-               dt: ti.f64, kicks: ti.i32) -> ti.f64:
+               dt: ti.f64, kicks: ti.i32, serial: ti.template()) -> ti.f64:
     """Step 1 (``kicks`` = 1), or step 4 of the previous step fused with step 1 (``kicks`` = 2: the two half
     kicks are applied one after the other, so the bits equal those of separate passes).
     Returns max |x - x_build|^2 (an order-free reduction)."""
     largest = 0.0
+    ti.loop_config(serialize=serial)
     for i in range(n):
         h = 0.5 * dt / m[i]
         hr = h / (0.4 * r[i] * r[i])
@@ -103,8 +107,10 @@ def kick_drift(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtyp
 @ti.kernel
 def half_kick(v: ti.types.ndarray(dtype=vec3, ndim=1), w: ti.types.ndarray(dtype=vec3, ndim=1),
               f: ti.types.ndarray(dtype=vec3, ndim=1), t: ti.types.ndarray(dtype=vec3, ndim=1),
-              r: ti.types.ndarray(ndim=1), m: ti.types.ndarray(ndim=1), n: ti.i32, dt: ti.f64):
+              r: ti.types.ndarray(ndim=1), m: ti.types.ndarray(ndim=1), n: ti.i32, dt: ti.f64,
+              serial: ti.template()):
     """Step 4 alone (at the end of an ``Engine.step`` call)."""
+    ti.loop_config(serialize=serial)
     for i in range(n):
         h = 0.5 * dt / m[i]
         hr = h / (0.4 * r[i] * r[i])
@@ -144,11 +150,12 @@ def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(
                     body_f: ti.types.ndarray(dtype=vec3, ndim=1), body_t: ti.types.ndarray(dtype=vec3, ndim=1),
                     pair_hist: ti.types.ndarray(dtype=vec3, ndim=2), wall_hist: ti.types.ndarray(dtype=vec3, ndim=2),
                     body_hist: ti.types.ndarray(dtype=vec3, ndim=2),
-                    gravity: vec3, dt: ti.f64, history: ti.template()):
+                    gravity: vec3, dt: ti.f64, history: ti.template(), serial: ti.template()):
     """Step 3: 3b (body wrenches) then 3c (particle forces)."""
     # 3b: body wrenches, fixed-order reduction (blocks of BODY_BLOCK particles, then blocks in order).
     if n_bodies > 0:
         n_blocks = (n + BODY_BLOCK - 1) // BODY_BLOCK
+        ti.loop_config(serialize=serial)
         for blk, b in ti.ndrange(n_blocks, n_bodies):
             fs = vec3(0.0, 0.0, 0.0)
             ts = vec3(0.0, 0.0, 0.0)
@@ -175,6 +182,7 @@ def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(
             body_f[b] = fs
             body_t[b] = ts
     # 3c: each particle sums its own contacts.
+    ti.loop_config(serialize=serial)
     for i in range(n):
         xi = x[i]
         vi = v[i]
@@ -328,6 +336,7 @@ class Engine:
 
     def _bind(self, state: State) -> None:
         self.dt = self.check_state(state)
+        self._serial = state.n_particles < self.capacities.serial_below
         n, b = state.n_particles, state.n_bodies
         rows = [law_row(law, self.model.material, against) for law, against in self.model.laws(b)]
         table = np.array(rows)
@@ -452,7 +461,7 @@ class Engine:
                         self._planes, self._planes_np.shape[0], state.body_position, state.body_rotation,
                         self._body_half(state), state.body_velocity, state.body_angular_velocity, state.n_bodies,
                         self._body_pf, self._body_pt, state.body_force, state.body_torque, pair, wall, body,
-                        ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, self.uses_history)
+                        ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, self.uses_history, self._serial)
 
     def _body_half(self, state: State):
         key = (id(state), state.version)
@@ -482,7 +491,7 @@ class Engine:
             # Step 4 of the previous step is fused into this pass (kicks=2) except at the start of the call.
             moved = kick_drift(state.position, state.velocity, state.angular_velocity, state.force, state.torque,
                                state.radius, state.mass, state.position_at_build, state.n_particles, dt,
-                               1 if k == 0 else 2)
+                               1 if k == 0 else 2, self._serial)
             if not (moved <= limit):   # also rebuilds (and so surfaces) non-finite positions
                 self._rebuild(state)
             self._forces(state)
@@ -490,7 +499,7 @@ class Engine:
             state.time += dt
         if n_steps > 0:
             half_kick(state.velocity, state.angular_velocity, state.force, state.torque, state.radius, state.mass,
-                      state.n_particles, dt)
+                      state.n_particles, dt, self._serial)
 
     def set_bodies(self, state: State, positions, rotations, velocities=None, angular_velocities=None) -> None:
         """Set every body's pose and twist (world frame) for the next force evaluations (step 3a).

@@ -13,6 +13,8 @@ Each check builds a tiny system, runs the real engine (``dem.step.Engine``) and 
                 (linear_nohistory cannot stick: the sphere creeps at v_slip = F_t/gamma_t, a constant, so the
                 acceleration is exact once x_gamma_t is large enough that the creep transient is short: 20.)
   incline_slide tan(theta) > 3.5 mu: a = g (sin(theta) - mu cos(theta)), 1 %.
+  mindlin_*     the optional Mindlin spring: the rolling sphere's a = 5/7 g sin(theta) and its contact does not
+                creep (slip speed < 1 % of the linear_nohistory creep speed).
   momentum_*    300 colliding spheres in free space (no gravity, no wall contact), damping and friction on:
                 linear and angular momentum conserved to round-off.
   energy        the same without damping and friction: kinetic + Hertz elastic energy conserved.
@@ -208,9 +210,9 @@ def check_oblique(v_n=0.2, v_t=2.0, mu=0.2, restitution=0.5) -> list[dict]:
             _result("oblique_spin", omega[1] * RADIUS, 2.5 * impulse, 0.015, "m/s")]
 
 
-def _incline(theta_deg, mu, duration=0.06, x_gamma_t=20.0):
+def _incline(theta_deg, mu, duration=0.04, x_gamma_t=20.0, tangential="coulomb_nohistory", with_slip=False):
     material = Material(youngs_modulus=5e7, poisson_ratio=0.3, density=DENSITY, restitution=0.5)
-    law = ContactLaw(friction=mu, x_gamma_t=x_gamma_t)
+    law = ContactLaw(friction=mu, x_gamma_t=x_gamma_t, tangential=tangential)
     th = math.radians(theta_deg)
     g = 9.81
     gravity = (g * math.sin(th), 0.0, -g * math.cos(th))
@@ -223,14 +225,19 @@ def _incline(theta_deg, mu, duration=0.06, x_gamma_t=20.0):
     engine, state = _engine_state(model, [[0.01, 0.0, RADIUS - delta0]], [[0.0, 0.0, 0.0]])
     dt = engine.prepare(state)
     chunk = max(int(0.002 / dt), 1)
-    times, speeds = [], []
+    times, speeds, slips = [], [], []
     while state.time < duration:
         engine.step(state, chunk)
         times.append(state.time)
         speeds.append(_by_id(state.velocity, state)[0, 0])
+        lever = _by_id(state.position, state)[0, 2]            # centre height = distance to the contact point
+        slips.append(speeds[-1] - lever * _by_id(state.angular_velocity, state)[0, 1])
     t, s = np.array(times), np.array(speeds)
     late = t > duration / 3
-    return float(np.polyfit(t[late], s[late], 1)[0]), g, th
+    accel = float(np.polyfit(t[late], s[late], 1)[0])
+    if with_slip:
+        return accel, g, th, float(np.mean(np.abs(np.array(slips)[late])))
+    return accel, g, th
 
 
 def check_incline() -> list[dict]:
@@ -241,6 +248,16 @@ def check_incline() -> list[dict]:
     assert math.tan(th2) > 3.5 * 0.1
     return [_result("incline_roll", a_roll, 5.0 / 7.0 * g * math.sin(th), 0.01, "m/s^2"),
             _result("incline_slide", a_slide, g * (math.sin(th2) - 0.1 * math.cos(th2)), 0.01, "m/s^2")]
+
+
+def check_mindlin() -> list[dict]:
+    """The optional Mindlin law sticks where linear_nohistory creeps: a sphere rolling down the incline
+    (tan theta < 3.5 mu) keeps a = 5/7 g sin(theta) with both laws, but its contact-point slip speed is the creep
+    F_t / gamma_t without history and (almost) zero with the Mindlin spring (x_gamma_t = 1 for both)."""
+    a_m, g, th, slip_m = _incline(20.0, 0.5, duration=0.03, x_gamma_t=1.0, tangential="mindlin", with_slip=True)
+    _, _, _, slip_c = _incline(20.0, 0.5, duration=0.03, x_gamma_t=1.0, with_slip=True)
+    return [_result("mindlin_incline_roll", a_m, 5.0 / 7.0 * g * math.sin(th), 0.01, "m/s^2"),
+            _result("mindlin_slip_over_nohistory_creep", slip_m / slip_c, 0.0, 0.01, "ratio", relative=False)]
 
 
 def _cluster(restitution, mu, n_side=(7, 7, 6), seed=3, speed=0.3):
@@ -341,6 +358,7 @@ CHECKS = {
     "restitution": check_restitution,
     "oblique": check_oblique,
     "incline": check_incline,
+    "mindlin": check_mindlin,
     "momentum": check_momentum,
     "energy": check_energy,
     "packing_fraction": check_packing,

@@ -151,3 +151,27 @@ def test_dt_too_large_is_refused_with_largest_safe_value():
     assert f"{safe:.4g}" in str(info.value)
     assert Model(dt=1e-5).resolve_dt(r, m) == 1e-5      # the benchmark bed step is accepted
     assert Model().resolve_dt(r, m) == pytest.approx(safe)
+
+
+def test_mindlin_kernel_matches_numpy_twin(taichi_runtime):
+    import taichi as ti
+    from dem import contact
+    rng = np.random.default_rng(5)
+    k = 400
+    n = rng.normal(size=(k, 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    xi_old = rng.normal(0, 1e-6, (k, 3))
+    v_t = rng.normal(0, 1e-3, (k, 3))
+    v_t -= np.sum(v_t * n, axis=1)[:, None] * n
+    f_n = rng.uniform(0, 1e-2, k)
+    k_t = rng.uniform(1e2, 1e4, k)
+    gamma_t = rng.uniform(0, 0.2, k)
+    f_nd, x_nd = _nd(np.zeros((k, 3))), _nd(np.zeros((k, 3)))
+    contact.evaluate_mindlin(_nd(xi_old), _nd(n), _nd(v_t), _nd(f_n, False), _nd(k_t, False), _nd(gamma_t, False),
+                             0.3, 1e-5, f_nd, x_nd)
+    f_np, x_np = contact.mindlin_tangential_np(xi_old, n, v_t, f_n, 0.3, k_t, gamma_t, 1e-5)
+    np.testing.assert_allclose(f_nd.to_numpy(), f_np, rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(x_nd.to_numpy(), x_np, rtol=1e-9, atol=1e-20)
+    slip = np.linalg.norm(f_np, axis=1) >= 0.3 * f_n * (1 - 1e-12)
+    assert slip.any() and (~slip).any()                   # both regimes exercised
+    assert np.all(np.linalg.norm(f_np, axis=1) <= 0.3 * f_n * (1 + 1e-12))   # capped by Coulomb

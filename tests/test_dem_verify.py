@@ -46,6 +46,11 @@ def test_incline_roll_and_slide(taichi_runtime):
     _assert_all_pass(check_incline(), 2)
 
 
+def test_mindlin_sticks_where_nohistory_creeps(taichi_runtime):
+    from dem.verify import check_mindlin
+    _assert_all_pass(check_mindlin(), 2)
+
+
 def test_momentum_conservation(taichi_runtime):
     from dem.verify import check_momentum
     _assert_all_pass(check_momentum(), 2)
