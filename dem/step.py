@@ -142,7 +142,7 @@ def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(
                     t: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
                     m: ti.types.ndarray(ndim=1), n: ti.i32,
                     nbr: ti.types.ndarray(dtype=ti.i32, ndim=2), nbr_count: ti.types.ndarray(dtype=ti.i32, ndim=1),
-                    params: ti.types.ndarray(ndim=2), planes: ti.types.ndarray(ndim=2), n_planes: ti.i32,
+                    params: ti.types.ndarray(ndim=2), wall_lo: vec3, wall_hi: vec3, n_planes: ti.i32,
                     body_x: ti.types.ndarray(dtype=vec3, ndim=1), body_rot: ti.types.ndarray(dtype=mat3, ndim=1),
                     body_half: ti.types.ndarray(dtype=vec3, ndim=1), body_v: ti.types.ndarray(dtype=vec3, ndim=1),
                     body_w: ti.types.ndarray(dtype=vec3, ndim=1), n_bodies: ti.i32,
@@ -201,22 +201,30 @@ def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(
                 pair_hist[i, s] = xn
             fi += fp
             ti_ += tp
-        for p in range(n_planes):
-            point = vec3(planes[p, 0], planes[p, 1], planes[p, 2])
-            normal = vec3(planes[p, 3], planes[p, 4], planes[p, 5])
-            delta, nrm, q = plane_geometry(xi, ri, point, normal)
-            if delta > 0.0:
-                xi_old = vec3(0.0, 0.0, 0.0)
-                if ti.static(history):
-                    xi_old = wall_hist[i, p]
-                fp, tp, xn = rigid_force(xi, vi, wi, ri, mi, q, nrm, delta, vec3(0.0, 0.0, 0.0), params, 1,
-                                         xi_old, dt)
-                if ti.static(history):
-                    wall_hist[i, p] = xn
-                fi += fp
-                ti_ += tp
-            elif ti.static(history):
-                wall_hist[i, p] = vec3(0.0, 0.0, 0.0)
+        for p in ti.static(range(6)):
+            # Axis-aligned walls in Container.planes() order: x-low, x-high, y-low, y-high, floor, lid.
+            if p < n_planes:
+                nrm = vec3(0.0, 0.0, 0.0)
+                nrm[p // 2] = 1.0 if p % 2 == 0 else -1.0
+                gap = 0.0
+                if ti.static(p % 2 == 0):
+                    gap = xi[p // 2] - wall_lo[p // 2]
+                else:
+                    gap = wall_hi[p // 2] - xi[p // 2]
+                delta = ri - gap
+                if delta > 0.0:
+                    q = xi - gap * nrm
+                    xi_old = vec3(0.0, 0.0, 0.0)
+                    if ti.static(history):
+                        xi_old = wall_hist[i, p]
+                    fp, tp, xn = rigid_force(xi, vi, wi, ri, mi, q, nrm, delta, vec3(0.0, 0.0, 0.0), params, 1,
+                                             xi_old, dt)
+                    if ti.static(history):
+                        wall_hist[i, p] = xn
+                    fi += fp
+                    ti_ += tp
+                elif ti.static(history):
+                    wall_hist[i, p] = vec3(0.0, 0.0, 0.0)
         for b in range(n_bodies):
             delta, nrm, q, vs = body_surface(i, b, xi, ri, body_x, body_rot, body_half, body_v, body_w)
             if delta > 0.0:
@@ -306,6 +314,8 @@ class Engine:
         self._planes_np = model.container.planes()
         self._planes = ti.ndarray(ti.f64, shape=self._planes_np.shape)
         self._planes.from_numpy(self._planes_np)
+        self._wall_lo = ti.Vector(list(model.container.lower), dt=ti.f64)
+        self._wall_hi = ti.Vector(list(model.container.upper), dt=ti.f64)
         self._bound = None
         self.dt = None
         self.rebuilds = 0
@@ -458,7 +468,7 @@ class Engine:
             pair = wall = body = self._dummy_hist
         compute_forces(state.position, state.velocity, state.angular_velocity, state.force, state.torque,
                         state.radius, state.mass, state.n_particles, g.neighbours, g.neighbour_count, self._params,
-                        self._planes, self._planes_np.shape[0], state.body_position, state.body_rotation,
+                        self._wall_lo, self._wall_hi, self._planes_np.shape[0], state.body_position, state.body_rotation,
                         self._body_half(state), state.body_velocity, state.body_angular_velocity, state.n_bodies,
                         self._body_pf, self._body_pt, state.body_force, state.body_torque, pair, wall, body,
                         ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, self.uses_history, self._serial)
