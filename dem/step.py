@@ -137,6 +137,47 @@ def body_surface(i, b, x, r, body_x: ti.template(), body_rot: ti.template(), bod
 
 
 @ti.kernel
+def body_wrench_kernel(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtype=vec3, ndim=1),
+                       w: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
+                       m: ti.types.ndarray(ndim=1), n: ti.i32, params: ti.types.ndarray(ndim=2),
+                       body_x: ti.types.ndarray(dtype=vec3, ndim=1), body_rot: ti.types.ndarray(dtype=mat3, ndim=1),
+                       body_half: ti.types.ndarray(dtype=vec3, ndim=1), body_v: ti.types.ndarray(dtype=vec3, ndim=1),
+                       body_w: ti.types.ndarray(dtype=vec3, ndim=1), n_bodies: ti.i32,
+                       body_pf: ti.types.ndarray(dtype=vec3, ndim=2), body_pt: ti.types.ndarray(dtype=vec3, ndim=2),
+                       body_f: ti.types.ndarray(dtype=vec3, ndim=1), body_t: ti.types.ndarray(dtype=vec3, ndim=1),
+                       body_hist: ti.types.ndarray(dtype=vec3, ndim=2), dt: ti.f64, history: ti.template(),
+                       serial: ti.template()):
+    """Step 3b: body wrenches, fixed-order reduction (blocks of BODY_BLOCK particles, then blocks in order).
+    Runs before 3c, so that it sees the same tangential history as the particle side."""
+    n_blocks = (n + BODY_BLOCK - 1) // BODY_BLOCK
+    ti.loop_config(serialize=serial)
+    for blk, b in ti.ndrange(n_blocks, n_bodies):
+        fs = vec3(0.0, 0.0, 0.0)
+        ts = vec3(0.0, 0.0, 0.0)
+        for i in range(blk * BODY_BLOCK, ti.min((blk + 1) * BODY_BLOCK, n)):
+            xi = x[i]
+            delta, nrm, q, vs = body_surface(i, b, xi, r[i], body_x, body_rot, body_half, body_v, body_w)
+            if delta > 0.0:
+                xi_old = vec3(0.0, 0.0, 0.0)
+                if ti.static(history):
+                    xi_old = body_hist[i, b]
+                fp, tp, xn = rigid_force(xi, v[i], w[i], r[i], m[i], q, nrm, delta, vs, params, 2 + b, xi_old, dt)
+                fs -= fp
+                ts += (q - body_x[b]).cross(-fp)
+        body_pf[b, blk] = fs
+        body_pt[b, blk] = ts
+    ti.loop_config(serialize=True)
+    for b in range(n_bodies):
+        fs = vec3(0.0, 0.0, 0.0)
+        ts = vec3(0.0, 0.0, 0.0)
+        for blk in range(n_blocks):
+            fs += body_pf[b, blk]
+            ts += body_pt[b, blk]
+        body_f[b] = fs
+        body_t[b] = ts
+
+
+@ti.kernel
 def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtype=vec3, ndim=1),
                     w: ti.types.ndarray(dtype=vec3, ndim=1), f: ti.types.ndarray(dtype=vec3, ndim=1),
                     t: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1),
@@ -146,41 +187,10 @@ def compute_forces(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(
                     body_x: ti.types.ndarray(dtype=vec3, ndim=1), body_rot: ti.types.ndarray(dtype=mat3, ndim=1),
                     body_half: ti.types.ndarray(dtype=vec3, ndim=1), body_v: ti.types.ndarray(dtype=vec3, ndim=1),
                     body_w: ti.types.ndarray(dtype=vec3, ndim=1), n_bodies: ti.i32,
-                    body_pf: ti.types.ndarray(dtype=vec3, ndim=2), body_pt: ti.types.ndarray(dtype=vec3, ndim=2),
-                    body_f: ti.types.ndarray(dtype=vec3, ndim=1), body_t: ti.types.ndarray(dtype=vec3, ndim=1),
                     pair_hist: ti.types.ndarray(dtype=vec3, ndim=2), wall_hist: ti.types.ndarray(dtype=vec3, ndim=2),
                     body_hist: ti.types.ndarray(dtype=vec3, ndim=2),
                     gravity: vec3, dt: ti.f64, history: ti.template(), serial: ti.template()):
-    """Step 3: 3b (body wrenches) then 3c (particle forces)."""
-    # 3b: body wrenches, fixed-order reduction (blocks of BODY_BLOCK particles, then blocks in order).
-    if n_bodies > 0:
-        n_blocks = (n + BODY_BLOCK - 1) // BODY_BLOCK
-        ti.loop_config(serialize=serial)
-        for blk, b in ti.ndrange(n_blocks, n_bodies):
-            fs = vec3(0.0, 0.0, 0.0)
-            ts = vec3(0.0, 0.0, 0.0)
-            for i in range(blk * BODY_BLOCK, ti.min((blk + 1) * BODY_BLOCK, n)):
-                xi = x[i]
-                delta, nrm, q, vs = body_surface(i, b, xi, r[i], body_x, body_rot, body_half, body_v, body_w)
-                if delta > 0.0:
-                    xi_old = vec3(0.0, 0.0, 0.0)
-                    if ti.static(history):
-                        xi_old = body_hist[i, b]
-                    fp, tp, xn = rigid_force(xi, v[i], w[i], r[i], m[i], q, nrm, delta, vs, params, 2 + b,
-                                             xi_old, dt)
-                    fs -= fp
-                    ts += (q - body_x[b]).cross(-fp)
-            body_pf[b, blk] = fs
-            body_pt[b, blk] = ts
-        ti.loop_config(serialize=True)
-        for b in range(n_bodies):
-            fs = vec3(0.0, 0.0, 0.0)
-            ts = vec3(0.0, 0.0, 0.0)
-            for blk in range(n_blocks):
-                fs += body_pf[b, blk]
-                ts += body_pt[b, blk]
-            body_f[b] = fs
-            body_t[b] = ts
+    """Step 3c: particle forces and torques."""
     # 3c: each particle sums its own contacts.
     ti.loop_config(serialize=serial)
     for i in range(n):
@@ -466,11 +476,17 @@ class Engine:
             pair, wall, body = h["pair_history"], h["wall_history"], h["body_history"]
         else:
             pair = wall = body = self._dummy_hist
+        if state.n_bodies > 0:
+            body_wrench_kernel(state.position, state.velocity, state.angular_velocity, state.radius, state.mass,
+                               state.n_particles, self._params, state.body_position, state.body_rotation,
+                               self._body_half(state), state.body_velocity, state.body_angular_velocity,
+                               state.n_bodies, self._body_pf, self._body_pt, state.body_force, state.body_torque,
+                               body, self.dt, self.uses_history, self._serial)
         compute_forces(state.position, state.velocity, state.angular_velocity, state.force, state.torque,
                         state.radius, state.mass, state.n_particles, g.neighbours, g.neighbour_count, self._params,
                         self._wall_lo, self._wall_hi, self._planes_np.shape[0], state.body_position, state.body_rotation,
                         self._body_half(state), state.body_velocity, state.body_angular_velocity, state.n_bodies,
-                        self._body_pf, self._body_pt, state.body_force, state.body_torque, pair, wall, body,
+                        pair, wall, body,
                         ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, self.uses_history, self._serial)
 
     def _body_half(self, state: State):
