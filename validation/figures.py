@@ -137,3 +137,49 @@ RFT_FIGURES = (force_laws, body_velocity_fit, connection_fields, ccf_maps, circl
 
 def draw_rft_figures(data, out_dir):
     return [fig(data, out_dir) for fig in RFT_FIGURES]
+
+
+def drag_law_figure(data, out_dir):
+    """DEM analogue of Fig. 1c: link-drag forces per unit length vs psi (points +- standard error, one colour per
+    speed), the Maladen fit of each speed, and the glass-3mm and plastic-6mm presets scaled to the same max F_par
+    as the fit at the law speed. ``data``: ``validation.drag.read_drag(drag.h5)``."""
+    from rft_model.calibrate import maladen_components
+    from rft_model.laws import preset
+
+    psi, speeds = np.asarray(data["psi"]), np.atleast_1d(data["speed"])
+    coef = np.atleast_2d(data["fit_coefficients"])
+    law_speed = float(data["attrs"].get("law_speed", speeds.min()))
+    li = int(np.argmin(np.abs(speeds - law_speed)))
+    grid = np.linspace(0.0, np.pi / 2, 181)
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    colours = plt.cm.viridis(np.linspace(0.0, 0.8, max(speeds.size, 1)))
+    for si, u in enumerate(speeds):
+        col = colours[si]
+        lab = f"DEM {u:g} m/s"
+        ax.errorbar(np.degrees(psi), data["law_F_par"][si], yerr=data["se_law_F_par"][si], fmt="s", color=col,
+                    mfc="none", ms=5, capsize=2, label=f"{lab} $F_\\parallel$")
+        ax.errorbar(np.degrees(psi), data["law_F_perp"][si], yerr=data["se_law_F_perp"][si], fmt="o", color=col,
+                    ms=5, capsize=2, label=f"{lab} $F_\\perp$")
+        if np.all(np.isfinite(coef[si])):
+            fp, fn = maladen_components(grid, *coef[si])
+            r2 = data["fit_r2"][si]
+            ax.plot(np.degrees(grid), fp, "--", color=col, lw=1.2)
+            ax.plot(np.degrees(grid), fn, "-", color=col, lw=1.2,
+                    label=f"fit {u:g} m/s ($R^2$ = {r2[2]:.3f})")
+    if np.all(np.isfinite(coef[li])):
+        target = float(maladen_components(grid, *coef[li])[0].max())
+    else:
+        target = float(np.nanmax(data["law_F_par"][li]))
+    for name, col in (("glass-3mm", "tab:red"), ("plastic-6mm", "tab:orange")):
+        law = preset(name)
+        s = target / float(np.max(law.F_par(grid)))
+        ax.plot(np.degrees(grid), law.F_par(grid) * s, ":", color=col, lw=1)
+        ax.plot(np.degrees(grid), law.F_perp(grid) * s, "-.", color=col, lw=1, label=f"{name} (scaled)")
+    basis = data["attrs"].get("law_basis", "total")
+    what = "per-length side law" if basis == "side" else "force / link length (end faces included)"
+    ax.set(xlabel=r"angle $\psi$ between velocity and axis (deg)", ylabel="force per unit length (N/m)",
+           title=f"DEM link drag: {what}", xlim=(0, 90))
+    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(alpha=0.3)
+    return _save(fig, out_dir, "drag_law.png")

@@ -1,0 +1,549 @@
+"""RFT from DEM: drag one box link through the settled bed and fit the granular force law (REFERENCE.md 3, 6).
+
+What one calibration run does (``run_drag``), for each link length factor k in ``drag.lengths_in_links``:
+
+1. Bury one box of ``k robot.link_length`` x ``robot.link_width`` x ``robot.link_height`` (axis along world x,
+   height along z) with its top ``robot.burial_depth`` below the settled free surface, at the start point
+   c0 = bed centre - (travel / 2) (1, 1, 0) / sqrt(2) (so that every drag direction psi in [0, 90] deg ends as far
+   from the bed centre as it started); particles overlapping it are removed and the bed resettles around the
+   held box (``validation.medium.bury``). That state is copied to the host once (``state.to_numpy``).
+2. For each speed U and angle psi: restore the copy (``state.load_numpy``: every drag starts from the same
+   undisturbed bed), then move the box kinematically (prescribed, not free) with constant velocity
+   U (cos psi, sin psi, 0), without rotation, for ``drag.travel`` metres: before each engine step the pose at
+   t + dt and the velocity are set (the step order of ``dem.step``), after it the particles' force on the box
+   is read.
+3. Steady forces. F is the particles' force on the box (world frame). With t = (1, 0, 0) the link axis and
+   n = (0, 1, 0) its horizontal normal (the velocity has v_t, v_n >= 0), the drag components opposing the motion
+   are F_par = -F.t and F_perp = -F.n (positive when they oppose it); F_lift = F.z. The steady window is every
+   step after the box has travelled ``drag.steady_start`` x travel (default the first third is transient);
+   the mean over it is the measurement and its standard error is the standard deviation of the means of
+   ``drag.error_blocks`` equal consecutive blocks divided by sqrt(blocks) (block averaging: the force series is
+   strongly correlated from step to step, so the naive per-step error would be far too small).
+4. Per unit length: F / (k L). With two or more lengths, per angle and speed, F(L) = f L + F_end is fitted
+   (``rft_model.calibrate.separate_end_force``): f [N/m] is the per-length side law (what RFT applies along the
+   links), F_end [N] the force of the two blunt end faces together. With one length the law is F / (k L) and
+   includes the end faces (the law file's provenance says so).
+5. Law: the Maladen form fitted (``rft_model.calibrate.fit_maladen``, unweighted) to the law data at the
+   slowest speed (the lowest inertial number: the quasi-static limit RFT assumes); fits at every speed are in
+   the summary, to show rate (in)dependence beside the raw forces.
+
+Inertial number (reported per speed): I = gamma_dot d / sqrt(P / rho) with gamma_dot = U / d (the brief's
+estimate; then I = U / sqrt(P / rho), independent of d), P = phi rho g z the lithostatic pressure at the depth z
+of the link's centre below the free surface (z = burial_depth + link_height / 2), phi the bed's measured packing
+fraction, rho the particle density. Quasi-static flow needs I << 1 (I < ~1e-2 .. 1e-1).
+
+Outputs in ``out_dir`` (all written under a temporary name, then renamed):
+- ``drag.h5``: datasets ``psi`` (A,) [rad], ``speed`` (S,) [m/s], ``length_factor`` (K,), ``link_length`` (K,) [m],
+  ``F_par``, ``F_perp``, ``F_lift`` (K, S, A) [N] and ``se_*`` their standard errors, ``F_par_per_length``,
+  ``F_perp_per_length`` (K, S, A) [N/m] and ``se_*``, ``law_F_par``, ``law_F_perp`` (S, A) [N/m] with ``se_*``
+  (the data the law is fitted to), with two lengths also ``side_F_par``, ``side_F_perp`` (S, A) [N/m] and
+  ``end_F_par``, ``end_F_perp`` (S, A) [N] with ``se_*``, ``inertial_number`` (S,), ``fit_coefficients``
+  (S, 4) = (C_S, C_F, C_L, gamma) [N/m] and ``fit_r2`` (S, 3) (F_par, F_perp, combined), ``drift_F_par``,
+  ``drift_F_perp``, ``drift_F_lift`` (K, S, A) [N] (second-half minus first-half mean of the steady window: a
+  force still growing at the end of the travel shows here; the summary gives the largest relative drift); group ``series/`` with
+  the force history of every drag (means over chunks of steps). Attributes: ``units`` and ``conventions`` (JSON
+  / text), ``config`` (the resolved config JSON), ``config_digest``, ``inertial_number``, ``law_speed``.
+- ``drag_law.json`` (kind maladen, N/m), ``drag_law_tabulated.json`` (kind tabulated, one table per speed, N/m;
+  tiny negative means from noise clipped to 0, since a table holds magnitudes), ``drag_summary.json``,
+  ``drag_law.png`` (``validation.figures.drag_law_figure``).
+- ``parts/``: one small file per finished drag, so an interrupted run resumes where it stopped (files of
+  another config digest are ignored).
+
+No Taichi work happens at import; ``run_drag`` initialises ``dem.runtime`` (cfg.run.arch, cfg.run.threads) unless
+the process already has a runtime (then it uses that one).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from rft_model.calibrate import fit_maladen, separate_end_force
+from rft_model.laws import LAW_FORMAT, Maladen
+
+#: clearance between the swept link and the side walls, in particle diameters (checked before any work)
+WALL_CLEARANCE_DIAMETERS = 2.0
+#: points kept per drag in the saved force history (chunk means)
+SERIES_POINTS = 600
+#: steps between blow-up checks during a drag
+HEALTH_EVERY = 2000
+GRAVITY = 9.81
+
+CONVENTIONS = (
+    "Link axis t = world x, horizontal normal n = world y, z up. Drag velocity U (cos psi, sin psi, 0), psi in "
+    "[0, pi/2] the angle between velocity and axis. F is the particles' force on the link; F_par = -F.t and "
+    "F_perp = -F.n are positive when they oppose the motion; F_lift = F.z. Means over the steady window (after "
+    "steady_start x travel), standard errors from block means. Per unit length: divided by the dragged link's "
+    "length. side_* = per-length part f and end_* = end-face part F_end of F(L) = f L + F_end. Inertial number "
+    "I = U / sqrt(P / rho), P = phi rho g z at the link centre's depth z.")
+UNITS = {"psi": "rad", "speed": "m/s", "link_length": "m", "F_par": "N", "F_perp": "N", "F_lift": "N",
+         "F_par_per_length": "N/m", "F_perp_per_length": "N/m", "law_F_par": "N/m", "law_F_perp": "N/m",
+         "side_F_par": "N/m", "side_F_perp": "N/m", "end_F_par": "N", "end_F_perp": "N", "inertial_number": "1",
+         "fit_coefficients": "N/m (C_S, C_F, C_L), 1 (gamma)", "time": "s", "travelled": "m", "force": "N"}
+
+
+class DragSetupError(ValueError):
+    """A drag configuration that cannot work (names the config key and the allowed range)."""
+
+
+# ------------------------------------------------------------------------------------------------ geometry
+def link_half_extents(cfg, length_factor: float) -> np.ndarray:
+    r = cfg.robot
+    return np.array([0.5 * length_factor * r.link_length, 0.5 * r.link_width, 0.5 * r.link_height])
+
+
+def start_xy(cfg) -> np.ndarray:
+    """The link centre's start point in the footprint (module docstring, step 1)."""
+    b = cfg.bed
+    return np.array([0.5 * b.length, 0.5 * b.width]) - 0.5 * cfg.drag.travel * np.array([1.0, 1.0]) / math.sqrt(2)
+
+
+def drag_direction(psi: float) -> np.ndarray:
+    return np.array([math.cos(psi), math.sin(psi), 0.0])
+
+
+def check_drag(cfg) -> None:
+    """Refuse, before any work, a drag whose link would come closer than 2 diameters to a side wall."""
+    problems = []
+    clearance = WALL_CLEARANCE_DIAMETERS * cfg.particles.diameter
+    x0 = start_xy(cfg)
+    for k in cfg.drag.lengths_in_links:
+        half = link_half_extents(cfg, k)[:2]
+        for a in cfg.drag.angles_deg:
+            end = x0 + cfg.drag.travel * drag_direction(math.radians(a))[:2]
+            lo = np.minimum(x0, end) - half
+            hi = np.maximum(x0, end) + half
+            for axis, key, size in ((0, "bed.length", cfg.bed.length), (1, "bed.width", cfg.bed.width)):
+                gap = min(lo[axis], size - hi[axis])
+                if gap < clearance:
+                    need = size - gap + clearance
+                    problems.append(
+                        f"{key}: a link of {k:g} link lengths dragged {cfg.drag.travel:g} m at {a:g} deg comes "
+                        f"{gap:.4g} m from the wall; allowed >= {clearance:.4g} m ({WALL_CLEARANCE_DIAMETERS:g} "
+                        f"diameters): make {key} >= {need:.4g} m or lower drag.travel / drag.lengths_in_links")
+    if problems:
+        seen = list(dict.fromkeys(problems))
+        raise DragSetupError("; ".join(seen[:4]) + (f" (and {len(seen) - 4} more)" if len(seen) > 4 else ""))
+
+
+def inertial_number(speed, cfg, packing_fraction: float) -> np.ndarray:
+    """I = U / sqrt(P / rho), P = phi rho g z at the link centre's depth (module docstring)."""
+    phi = packing_fraction if np.isfinite(packing_fraction) else 0.6
+    z = cfg.robot.burial_depth + 0.5 * cfg.robot.link_height
+    pressure = phi * cfg.particles.density * GRAVITY * z
+    return np.asarray(speed, float) / math.sqrt(pressure / cfg.particles.density)
+
+
+# ----------------------------------------------------------------------------------------------- averaging
+def steady_mean(values: np.ndarray, travelled: np.ndarray, travel: float, steady_start: float, blocks: int):
+    """(mean, standard error) over samples with travelled >= steady_start x travel, by block averaging.
+
+    values (n, m), travelled (n,). Raises ValueError when the window holds fewer samples than blocks."""
+    window = values[travelled >= steady_start * travel * (1 - 1e-12)]
+    if window.shape[0] < blocks:
+        raise ValueError(f"drag.steady_start / drag.travel: the steady window holds {window.shape[0]} samples, "
+                         f"fewer than drag.error_blocks = {blocks}")
+    n = window.shape[0] // blocks * blocks
+    block_means = window[window.shape[0] - n:].reshape(blocks, n // blocks, -1).mean(axis=1)
+    return window.mean(axis=0), block_means.std(axis=0, ddof=1) / math.sqrt(blocks)
+
+
+def steady_drift(travelled: np.ndarray, force: np.ndarray, travel: float, steady_start: float) -> np.ndarray:
+    """Second-half minus first-half mean of (F_par, F_perp, F_lift) over the steady window (a steadiness check:
+    near zero when the force has stopped growing). travelled (n,), force (n, 3) world-frame force on the link."""
+    comp = np.stack([-force[:, 0], -force[:, 1], force[:, 2]], axis=1)
+    window = comp[travelled >= steady_start * travel * (1 - 1e-12)]
+    half = window.shape[0] // 2
+    if half == 0:
+        return np.full(3, np.nan)
+    return window[-half:].mean(axis=0) - window[:half].mean(axis=0)
+
+
+# ------------------------------------------------------------------------------------------------ the drive
+def drag_once(engine, state, start, psi: float, speed: float, travel: float, progress=None, done_steps=0):
+    """Drag the single body of ``state`` from ``start`` at angle psi and constant ``speed`` for ``travel`` m.
+
+    Returns per-step arrays: time [s] since the start, travelled [m], force (n, 3) [N] and torque (n, 3) [N m]
+    of the particles on the body (world frame). Kinematic: the pose at t + dt and the velocity are set before
+    every step (``dem.step`` order), so the body follows x(t) = start + U e t exactly."""
+    dt = engine.dt
+    n_steps = max(int(round(travel / (speed * dt))), 1)
+    e = drag_direction(psi)
+    velocity = (speed * e)[None, :]
+    rotation = np.eye(3)[None]
+    forces = np.zeros((n_steps, 3))
+    torques = np.zeros((n_steps, 3))
+    for k in range(n_steps):
+        engine.set_bodies(state, (start + speed * (k + 1) * dt * e)[None, :], rotation, velocity)
+        engine.step(state, 1)
+        f, t = engine.body_wrenches(state)
+        forces[k], torques[k] = f[0], t[0]
+        if (k + 1) % HEALTH_EVERY == 0 or k + 1 == n_steps:
+            problem = engine.health(state)
+            if problem is not None:
+                raise RuntimeError(f"drag at psi = {math.degrees(psi):.4g} deg, U = {speed:g} m/s blew up at step "
+                                   f"{k + 1}: particle {problem[0]}: {problem[1]}")
+        if progress is not None and (k + 1) % 200 == 0:
+            progress.update(done_steps + k + 1)
+    time_s = dt * np.arange(1, n_steps + 1)
+    return {"time": time_s, "travelled": speed * time_s, "force": forces, "torque": torques}
+
+
+def _chunk_means(x: np.ndarray, points: int) -> np.ndarray:
+    m = max(1, x.shape[0] // points)
+    n = x.shape[0] // m * m
+    return x[:n].reshape(n // m, m, *x.shape[1:]).mean(axis=1)
+
+
+def _atomic_npz(path: Path, **arrays) -> None:
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------------- the run
+def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
+    """The drag calibration of a config (module docstring); returns the summary dict (also drag_summary.json).
+
+    cfg: a validated ``SwimConfig``. out_dir: created if needed. cache: the settled-bed cache (True: the default,
+    ``$SANDSWIM_CACHE/beds`` or ``~/.cache/sandswim/beds``; a directory; False: settle without caching).
+    progress: show a progress bar when stdout is a terminal (False: never).
+    Errors in the setup (link too close to a wall, unwritable out_dir) are raised before any DEM work.
+    """
+    from dem import runtime
+    from dem.io import ensure_writable_dir
+    from dem.progress import ProgressDisplay
+
+    from validation import medium
+
+    check_drag(cfg)
+    out = ensure_writable_dir(out_dir, what="drag output directory")
+    parts = ensure_writable_dir(out / "parts", what="drag parts directory")
+    digest = cfg.digest()
+    if not runtime.is_initialised():
+        runtime.init(cfg.run.arch, cfg.run.threads)
+    d = cfg.drag
+    psi = np.radians(np.asarray(sorted(set(d.angles_deg)), float))
+    speeds = np.asarray(d.speeds, float)
+    factors = np.asarray(d.lengths_in_links, float)
+    lengths = factors * cfg.robot.link_length
+    shape = (factors.size, speeds.size, psi.size)
+    mean = {c: np.zeros(shape) for c in ("F_par", "F_perp", "F_lift")}
+    se = {c: np.zeros(shape) for c in ("F_par", "F_perp", "F_lift")}
+    drift = {c: np.zeros(shape) for c in ("F_par", "F_perp", "F_lift")}
+    series, overlaps, setup_info = {}, {}, []
+    t_start = time.perf_counter()
+
+    display = ProgressDisplay(enabled=None if progress else False, description="drag")
+    try:
+        bed, from_cache = medium.settled_bed(cfg, cache=cache)
+        surface = float(bed.info["surface_height"])
+        packing = float(bed.info.get("packing_fraction", float("nan")))
+        dt_est = None
+        for ki, factor in enumerate(factors):
+            half = link_half_extents(cfg, factor)
+            centre = np.array([*start_xy(cfg), surface - cfg.robot.burial_depth - half[2]])
+            todo = [(si, ai) for si in range(speeds.size) for ai in range(psi.size)
+                    if not (parts / f"{digest}_L{ki}_U{si}_A{ai}.npz").exists()]
+            setup = None
+            if todo:
+                setup = medium.bury(cfg, bed, centre[None], np.eye(3)[None], half[None])
+                snapshot = setup.state.to_numpy()
+                dt_est = setup.engine.dt
+                setup_info.append({"length_factor": float(factor), "removed_particles": setup.removed,
+                                   "n_particles": int(setup.state.n_particles), "dt": float(setup.engine.dt)})
+                total = sum(int(round(d.travel / (speeds[si] * dt_est))) for si, _ in todo)
+                display.start(0, total, setup.state.n_particles)
+            done = 0
+            for si, speed in enumerate(speeds):
+                for ai, angle in enumerate(psi):
+                    part = parts / f"{digest}_L{ki}_U{si}_A{ai}.npz"
+                    if part.exists():
+                        rec = dict(np.load(part))
+                    else:
+                        setup.state.load_numpy(snapshot)
+                        raw = drag_once(setup.engine, setup.state, centre, float(angle), float(speed), d.travel,
+                                        progress=display, done_steps=done)
+                        done += raw["time"].size
+                        comp = np.stack([-raw["force"][:, 0], -raw["force"][:, 1], raw["force"][:, 2]], axis=1)
+                        m, s = steady_mean(comp, raw["travelled"], d.travel, d.steady_start, d.error_blocks)
+                        ov = setup.engine.overlap_stats(setup.state)
+                        rec = {"mean": m, "se": s, "time": _chunk_means(raw["time"], SERIES_POINTS),
+                               "travelled": _chunk_means(raw["travelled"], SERIES_POINTS),
+                               "force": _chunk_means(raw["force"], SERIES_POINTS),
+                               "torque": _chunk_means(raw["torque"], SERIES_POINTS),
+                               "mean_overlap_over_diameter": ov["mean_overlap_over_diameter"],
+                               "max_overlap_over_diameter": ov["max_overlap"] / ov["mean_diameter"]}
+                        _atomic_npz(part, **rec)
+                    dr = steady_drift(rec["travelled"], rec["force"], d.travel, d.steady_start)
+                    for ci, c in enumerate(("F_par", "F_perp", "F_lift")):
+                        mean[c][ki, si, ai] = rec["mean"][ci]
+                        se[c][ki, si, ai] = rec["se"][ci]
+                        drift[c][ki, si, ai] = dr[ci]
+                    series[(ki, si, ai)] = rec
+                    overlaps[(ki, si, ai)] = (float(rec["mean_overlap_over_diameter"]),
+                                              float(rec["max_overlap_over_diameter"]))
+            display.stop()
+    finally:
+        display.stop()
+    wall = time.perf_counter() - t_start
+
+    result = _analyse(cfg, psi, speeds, factors, lengths, mean, se, packing)
+    result["drift"] = drift
+    result.update(series=series, overlaps=overlaps, setup=setup_info, surface_height=surface,
+                  packing_fraction=packing, bed_from_cache=bool(from_cache), n_bed_particles=int(bed.n_particles),
+                  wall_time_s=wall)
+    return _write_outputs(cfg, out, result)
+
+
+def _analyse(cfg, psi, speeds, factors, lengths, mean, se, packing) -> dict:
+    per_length = {c: mean[c] / lengths[:, None, None] for c in mean}
+    se_per_length = {c: se[c] / lengths[:, None, None] for c in se}
+    res = {"psi": psi, "speed": speeds, "length_factor": factors, "link_length": lengths, "mean": mean, "se": se,
+           "per_length": per_length, "se_per_length": se_per_length,
+           "inertial_number": inertial_number(speeds, cfg, packing)}
+    if factors.size >= 2:
+        side, end = {}, {}
+        for c in ("F_par", "F_perp"):
+            f, f_end, se_f, se_end = separate_end_force(lengths, mean[c], se[c])
+            side[c], side["se_" + c], end[c], end["se_" + c] = f, se_f, f_end, se_end
+        res["side"], res["end"] = side, end
+        law = {"F_par": side["F_par"], "F_perp": side["F_perp"], "se_F_par": side["se_F_par"],
+               "se_F_perp": side["se_F_perp"]}
+        res["law_basis"] = "side"
+    else:
+        law = {"F_par": per_length["F_par"][0], "F_perp": per_length["F_perp"][0],
+               "se_F_par": se_per_length["F_par"][0], "se_F_perp": se_per_length["F_perp"][0]}
+        res["law_basis"] = "total"
+    res["law_data"] = law
+    fits = []
+    for si in range(speeds.size):
+        if psi.size >= 3:
+            try:
+                fit, r2 = fit_maladen(psi, law["F_par"][si], law["F_perp"][si])
+            except Exception as err:  # noqa: BLE001 - a failed fit is reported in the summary, not fatal
+                fit, r2 = None, {"error": str(err)}
+        else:
+            fit, r2 = None, {"error": f"need at least 3 angles to fit, got {psi.size}"}
+        fits.append((fit, r2))
+    res["fits"] = fits
+    res["law_speed_index"] = int(np.argmin(speeds))
+    return res
+
+
+def _ratio(a, b):
+    return float(a / b) if b != 0 else float("nan")
+
+
+def _nearest(psi, deg):
+    i = int(np.argmin(np.abs(np.degrees(psi) - deg)))
+    return i, float(np.degrees(psi[i]))
+
+
+def _write_outputs(cfg, out: Path, res: dict) -> dict:
+    from validation.figures import drag_law_figure
+
+    digest = cfg.digest()
+    psi, speeds = res["psi"], res["speed"]
+    law = res["law_data"]
+    li = res["law_speed_index"]
+    fit, r2 = res["fits"][li]
+    includes_ends = res["law_basis"] == "total"
+    basis_text = ("the per-length side law f of F(L) = f L + F_end fitted over link lengths "
+                  f"{', '.join(f'{x:g}' for x in res['link_length'])} m (end faces excluded)" if not includes_ends
+                  else f"total force / link length of one {res['link_length'][0]:g} m link: the law INCLUDES the "
+                       "two blunt end faces (give two drag.lengths_in_links to separate them)")
+    provenance = (f"sandswim drag, DEM link-drag calibration, config digest {digest}; link "
+                  f"{cfg.robot.link_length:g} x {cfg.robot.link_width:g} x {cfg.robot.link_height:g} m at "
+                  f"{cfg.robot.burial_depth:g} m burial in {cfg.particles.diameter:g} m spheres "
+                  f"(E = {cfg.particles.youngs_modulus:g} Pa); Maladen fit at U = {speeds[li]:g} m/s "
+                  f"(inertial number {res['inertial_number'][li]:.3g}); {basis_text}")
+
+    # ---- law files
+    law_paths = {}
+    if fit is not None:
+        law_obj = Maladen(C_S=fit.C_S, C_F=fit.C_F, C_L=fit.C_L, gamma=fit.gamma, name=f"dem-drag-{digest}",
+                          provenance=provenance + f"; R^2 F_par {r2['F_par']:.4f}, F_perp {r2['F_perp']:.4f}, "
+                                                  f"combined {r2['combined']:.4f}",
+                          units="N/m (force per unit length)")
+        doc = law_obj.to_dict()
+        doc.update({"r2": r2, "speed": float(speeds[li]), "config_digest": digest,
+                    "includes_end_faces": includes_ends})
+        law_paths["maladen"] = _write_json(out / "drag_law.json", doc)
+    tables = []
+    for si, u in enumerate(speeds):
+        tables.append({"speed": float(u), "psi": [float(x) for x in psi],
+                       "F_par": [float(max(x, 0.0)) for x in law["F_par"][si]],
+                       "F_perp": [float(max(x, 0.0)) for x in law["F_perp"][si]]})
+    tab_doc = {"format": LAW_FORMAT, "kind": "tabulated", "name": f"dem-drag-table-{digest}",
+               "units": "N/m (force per unit length)",
+               "provenance": provenance.replace("Maladen fit at", "measured table (one per speed); fit reported at")
+               + "; negative noise clipped to 0", "tables": tables, "config_digest": digest,
+               "includes_end_faces": includes_ends}
+    if psi.size >= 2:
+        law_paths["tabulated"] = _write_json(out / "drag_law_tabulated.json", tab_doc)
+
+    # ---- HDF5
+    h5_path = out / "drag.h5"
+    tmp = h5_path.with_name(h5_path.name + ".tmp")
+    with h5py.File(tmp, "w") as h5:
+        def put(name, arr):
+            ds = h5.create_dataset(name, data=np.asarray(arr))
+            base = name.split("/")[-1].removeprefix("se_")
+            if base in UNITS:
+                ds.attrs["units"] = UNITS[base]
+        put("psi", psi)
+        put("speed", speeds)
+        put("length_factor", res["length_factor"])
+        put("link_length", res["link_length"])
+        for c in ("F_par", "F_perp", "F_lift"):
+            put(c, res["mean"][c])
+            put("se_" + c, res["se"][c])
+        for c in ("F_par", "F_perp"):
+            put(c + "_per_length", res["per_length"][c])
+            put("se_" + c + "_per_length", res["se_per_length"][c])
+            put("law_" + c, law[c])
+            put("se_law_" + c, law["se_" + c])
+        h5["F_par_per_length"].attrs["units"] = "N/m"
+        h5["F_perp_per_length"].attrs["units"] = "N/m"
+        if "side" in res:
+            for c in ("F_par", "F_perp"):
+                put("side_" + c, res["side"][c])
+                put("se_side_" + c, res["side"]["se_" + c])
+                put("end_" + c, res["end"][c])
+                put("se_end_" + c, res["end"]["se_" + c])
+        for c in ("F_par", "F_perp", "F_lift"):
+            put("drift_" + c, res["drift"][c])
+        put("inertial_number", res["inertial_number"])
+        coef = np.full((speeds.size, 4), np.nan)
+        r2s = np.full((speeds.size, 3), np.nan)
+        for si, (f, r) in enumerate(res["fits"]):
+            if f is not None:
+                coef[si] = f.C_S, f.C_F, f.C_L, f.gamma
+                r2s[si] = r["F_par"], r["F_perp"], r["combined"]
+        put("fit_coefficients", coef)
+        put("fit_r2", r2s)
+        grp = h5.create_group("series")
+        for (ki, si, ai), rec in res["series"].items():
+            g = grp.create_group(f"L{ki}_U{si}_A{ai}")
+            g.attrs.update({"length_factor": float(res["length_factor"][ki]), "speed": float(speeds[si]),
+                            "psi": float(psi[ai])})
+            for name in ("time", "travelled", "force", "torque"):
+                g.create_dataset(name, data=rec[name]).attrs["units"] = UNITS.get(name, "N m")
+        h5.attrs["units"] = json.dumps(UNITS)
+        h5.attrs["conventions"] = CONVENTIONS
+        h5.attrs["config"] = json.dumps(cfg.resolved(), sort_keys=True)
+        h5.attrs["config_digest"] = digest
+        h5.attrs["inertial_number"] = np.asarray(res["inertial_number"])
+        h5.attrs["law_speed"] = float(speeds[li])
+        h5.attrs["law_basis"] = res["law_basis"]
+        h5.attrs["steady_start"] = float(cfg.drag.steady_start)
+        h5.attrs["error_blocks"] = int(cfg.drag.error_blocks)
+        h5.attrs["provenance"] = provenance
+    os.replace(tmp, h5_path)
+
+    # ---- summary
+    summary = _summary(cfg, res, provenance)
+    summary["files"] = {"h5": str(h5_path), **{k: str(v) for k, v in law_paths.items()}}
+    png = drag_law_figure(read_drag(h5_path), out)
+    summary["files"]["figure"] = str(png)
+    summary["files"]["summary"] = str(_write_json(out / "drag_summary.json", summary))
+    return summary
+
+
+def _summary(cfg, res, provenance) -> dict:
+    psi, speeds = res["psi"], res["speed"]
+    law = res["law_data"]
+    i0, a0 = _nearest(psi, 0.0)
+    i45, a45 = _nearest(psi, 45.0)
+    i90, a90 = _nearest(psi, 90.0)
+    per_speed = []
+    for si, u in enumerate(speeds):
+        fit, r2 = res["fits"][si]
+        entry = {"speed": float(u), "inertial_number": float(res["inertial_number"][si]),
+                 "F_par_0": float(law["F_par"][si, i0]), "F_perp_90": float(law["F_perp"][si, i90]),
+                 "F_perp_90_over_F_par_0": _ratio(law["F_perp"][si, i90], law["F_par"][si, i0]),
+                 "F_perp_45_over_F_perp_90": _ratio(law["F_perp"][si, i45], law["F_perp"][si, i90]),
+                 "total_F_perp_90_over_F_par_0": [_ratio(res["mean"]["F_perp"][k, si, i90],
+                                                         res["mean"]["F_par"][k, si, i0])
+                                                  for k in range(res["length_factor"].size)],
+                 "fit": None if fit is None else {"C_S": fit.C_S, "C_F": fit.C_F, "C_L": fit.C_L,
+                                                  "gamma": fit.gamma, "r2": r2},
+                 "fit_error": r2.get("error")}
+        if fit is not None:
+            entry["fit_F_perp_45_over_max"] = float(fit.F_perp(np.pi / 4) / fit.F_perp(np.pi / 2))
+            entry["fit_F_perp_90_over_F_par_0"] = float(fit.F_perp(np.pi / 2) / fit.F_par(0.0))
+        per_speed.append(entry)
+    # rate dependence: relative change of every measured law point against the slowest speed
+    ref = int(np.argmin(speeds))
+    scale = max(float(np.max(np.abs(law["F_perp"][ref]))), 1e-300)
+    rate = [{"speed": float(u), "max_abs_change_over_max_F_perp": float(np.max(np.abs(
+        np.concatenate([law["F_par"][si] - law["F_par"][ref], law["F_perp"][si] - law["F_perp"][ref]]))) / scale),
+        "mean_ratio_to_slowest": float(np.mean(np.concatenate([law["F_par"][si], law["F_perp"][si]]))
+                                       / np.mean(np.concatenate([law["F_par"][ref], law["F_perp"][ref]])))}
+        for si, u in enumerate(speeds)]
+    ov = np.array(list(res["overlaps"].values())) if res["overlaps"] else np.zeros((0, 2))
+    # steadiness: |second-half - first-half mean| / |mean| where the component is at least 20 % of its largest value
+    rel = []
+    for c in ("F_par", "F_perp"):
+        m, dr = res["mean"][c], res["drift"][c]
+        big = np.abs(m) >= 0.2 * np.max(np.abs(m), axis=2, keepdims=True)
+        rel.append(np.where(big, np.abs(dr) / np.maximum(np.abs(m), 1e-300), 0.0))
+    worst = np.maximum(*rel)  # (K, S, A)
+    out = {"config_digest": cfg.digest(), "provenance": provenance, "law_basis": res["law_basis"],
+           "law_speed": float(speeds[res["law_speed_index"]]),
+           "angles_used_deg": {"0": a0, "45": a45, "90": a90},
+           "per_speed": per_speed, "rate_dependence": rate,
+           "inertial_number": [float(x) for x in res["inertial_number"]],
+           "psi_deg": [float(x) for x in np.degrees(psi)],
+           "law_F_par": law["F_par"].tolist(), "law_F_perp": law["F_perp"].tolist(),
+           "law_se_F_par": law["se_F_par"].tolist(), "law_se_F_perp": law["se_F_perp"].tolist(),
+           "surface_height": res["surface_height"], "packing_fraction": res["packing_fraction"],
+           "n_bed_particles": res["n_bed_particles"], "bed_from_cache": res["bed_from_cache"],
+           "setup": res["setup"], "wall_time_s": res["wall_time_s"],
+           "steady_drift": {"max_relative": float(worst.max()),
+                            "at": {"length_factor": float(res["length_factor"][np.unravel_index(worst.argmax(),
+                                                                                            worst.shape)[0]]),
+                                   "speed": float(speeds[np.unravel_index(worst.argmax(), worst.shape)[1]]),
+                                   "psi_deg": float(np.degrees(psi[np.unravel_index(worst.argmax(),
+                                                                                    worst.shape)[2]]))},
+                            "per_angle_max": worst.max(axis=(0, 1)).tolist(),
+                            "note": "|second-half - first-half mean| / |mean| over the steady window"},
+           "mean_overlap_over_diameter": float(ov[:, 0].mean()) if ov.size else None,
+           "max_overlap_over_diameter": float(ov[:, 1].max()) if ov.size else None,
+           "lammps_reference": {"F_perp_90_over_F_par_0": 2.1, "F_perp_45_over_max": 0.9,
+                                "note": "one 14.7 cm link, 5.5 cm burial, 4 cm/s, 6 mm spheres (REFERENCE.md 6)"}}
+    if "side" in res:
+        out["end_face"] = {"F_par": res["end"]["F_par"].tolist(), "F_perp": res["end"]["F_perp"].tolist(),
+                           "se_F_par": res["end"]["se_F_par"].tolist(),
+                           "se_F_perp": res["end"]["se_F_perp"].tolist(), "units": "N"}
+    return out
+
+
+def _write_json(path: Path, doc) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _json_default(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def read_drag(path) -> dict:
+    """drag.h5 as a plain dict: every top-level dataset by name, ``attrs`` (dict), ``series`` skipped."""
+    with h5py.File(path, "r") as h5:
+        data = {name: h5[name][()] for name in h5 if isinstance(h5[name], h5py.Dataset)}
+        data["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in h5.attrs.items()}
+    return data
