@@ -326,6 +326,7 @@ class Engine:
         self._planes.from_numpy(self._planes_np)
         self._wall_lo = ti.Vector(list(model.container.lower), dt=ti.f64)
         self._wall_hi = ti.Vector(list(model.container.upper), dt=ti.f64)
+        self._gravity = ti.Vector(list(model.gravity), dt=ti.f64)
         self._bound = None
         self.dt = None
         self.rebuilds = 0
@@ -487,7 +488,7 @@ class Engine:
                         self._wall_lo, self._wall_hi, self._planes_np.shape[0], state.body_position, state.body_rotation,
                         self._body_half(state), state.body_velocity, state.body_angular_velocity, state.n_bodies,
                         pair, wall, body,
-                        ti.Vector(list(self.model.gravity), dt=ti.f64), self.dt, self.uses_history, self._serial)
+                        self._gravity, self.dt, self.uses_history, self._serial)
 
     def _body_half(self, state: State):
         key = (id(state), state.version)
