@@ -82,16 +82,32 @@ class Drive:
 
 
 def locked_inertia(geometry: Geometry, alpha):
-    """M (..., 3, 3) and M_alpha (..., 3, 2): body-frame momentum = M xi + M_alpha alpha_dot (about the origin)."""
+    """M (..., 3, 3) and M_alpha (..., 3, 2): body-frame momentum = M xi + M_alpha alpha_dot (about the origin).
+
+    Closed form for equal box links of mass m and yaw inertia I with midpoints (x_i, y_i):
+    M = sum_i [[m, 0, -m y_i], [0, m, m x_i], [-m y_i, m x_i, I + m (x_i^2 + y_i^2)]];
+    M_alpha = sum_i [[m J_i,x], [m J_i,y], [I e_i + m (x_i J_i,y - y_i J_i,x)]] with J_i = d(x_i, y_i)/d alpha and
+    e_i the link's angle-rate row (-1, 0), (0, 0), (0, 1).
+    """
     alpha = np.asarray(alpha, float)
-    zero2, zero3 = np.zeros(alpha.shape[:-1] + (2,)), np.zeros(alpha.shape[:-1] + (3,))
-    M = np.stack([body_momentum(geometry, alpha, zero2, zero3 + np.eye(3)[k]) for k in range(3)], -1)
-    M_alpha = np.stack([body_momentum(geometry, alpha, zero2 + np.eye(2)[k], zero3) for k in range(2)], -1)
+    L, m, I = geometry.link_length, geometry.link_mass, geometry.link_yaw_inertia
+    mid = link_midpoints(alpha, L)
+    x, y = mid[..., 0], mid[..., 1]
+    jac = link_midpoint_jacobian(alpha, L)
+    jx, jy = jac[..., 0, :], jac[..., 1, :]  # (..., 3, 2)
+    M = np.zeros(alpha.shape[:-1] + (3, 3))
+    M[..., 0, 0] = M[..., 1, 1] = 3 * m
+    M[..., 0, 2] = M[..., 2, 0] = -m * y.sum(-1)
+    M[..., 1, 2] = M[..., 2, 1] = m * x.sum(-1)
+    M[..., 2, 2] = 3 * I + m * (x * x + y * y).sum(-1)
+    rates = np.array([[-1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    M_alpha = np.stack([m * jx.sum(-2), m * jy.sum(-2),
+                        I * rates.sum(0) + m * (x[..., None] * jy - y[..., None] * jx).sum(-2)], -2)
     return M, M_alpha
 
 
 def body_momentum(geometry: Geometry, alpha, alpha_dot, xi):
-    """(p_x, p_y, L) of the three links in the body frame, L about the body origin."""
+    """(p_x, p_y, L) of the three links in the body frame, L about the body origin (direct sum over links)."""
     L, m, I = geometry.link_length, geometry.link_mass, geometry.link_yaw_inertia
     mid = link_midpoints(alpha, L)
     vel = np.einsum("...ijk,...k->...ij", link_midpoint_jacobian(alpha, L), alpha_dot)

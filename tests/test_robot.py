@@ -20,6 +20,17 @@ def run_vacuum(robot, t_end, dt):
     return state
 
 
+def test_locked_inertia_closed_form_matches_direct_momentum_sums():
+    from swimmer.robot import body_momentum
+    rng = np.random.default_rng(2)
+    alpha, alpha_dot, xi = rng.normal(size=(3, 10, 3))[..., :3]
+    alpha, alpha_dot = alpha[:, :2], alpha_dot[:, :2]
+    M, M_alpha = locked_inertia(GEO, alpha)
+    direct = body_momentum(GEO, alpha, alpha_dot, xi)
+    assert np.allclose(np.einsum("...ij,...j->...i", M, xi) + np.einsum("...ij,...j->...i", M_alpha, alpha_dot),
+                       direct, atol=1e-14)
+
+
 def test_locked_inertia_is_symmetric_positive_and_matches_point_masses():
     M, _ = locked_inertia(GEO, np.array([0.4, -0.9]))
     assert np.allclose(M, M.T)

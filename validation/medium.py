@@ -19,6 +19,23 @@ from dem.model import Container, ContactLaw, Material, Model
 BURIAL_CLEARANCE = 0.05
 
 
+def ensure_runtime(cfg) -> dict:
+    """Initialise the process's Taichi runtime for the config, or accept the one already running.
+
+    A runtime already started with another thread count is fine: the engine's results do not depend on the
+    number of threads (bitwise). Another arch is not, and is an error.
+    """
+    from dem import runtime
+
+    if not runtime.is_initialised():
+        return runtime.init(arch=cfg.run.arch, threads=cfg.run.threads)
+    current = runtime.settings()
+    if current["arch"] != cfg.run.arch:
+        raise RuntimeError(f"this process runs Taichi on {current['arch']!r}; run.arch = {cfg.run.arch!r} needs a "
+                           "new process")
+    return current
+
+
 def dem_model(cfg, n_bodies: int = 0) -> Model:
     """The DEM model of a config: materials, laws, the open box and the time step (0 = derived)."""
     p, b, r = cfg.particles, cfg.bed, cfg.robot
