@@ -15,6 +15,8 @@ this schema; it is defined once, here.
 [run]        dt [s] (0: from the Hertz contact time), threads, arch, output_every, checkpoint_every [steps],
              resettle_time [s] (settling after burial)
 [rft]        law (preset or law file), frame (middle, average, optimal)
+[campaign]   (``sandswim campaign`` only; ``sandswim swim`` validates and ignores it) name, law, sweeps, groups,
+             workers, [campaign.prediction], [campaign.outputs]: see ``CampaignSection`` below
 [drag]       speeds [m/s], angles_deg, travel [m] (distance dragged per angle), lengths_in_links (link lengths to
              drag, to separate per-length and end-face forces), steady_start (fraction of the travel after which
              the forces count as steady and are averaged, default 1/3), error_blocks (the steady window is cut
@@ -24,8 +26,10 @@ this schema; it is defined once, here.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -118,6 +122,71 @@ class DragConfig(_Section):
         return self
 
 
+class SweepRange(_Section):
+    """``{start, stop, num}``: num evenly spaced values from start to stop inclusive (numpy.linspace)."""
+
+    start: float
+    stop: float
+    num: int = Field(ge=1, le=1000)
+
+    def values(self) -> list[float]:
+        return [float(v) for v in np.linspace(self.start, self.stop, self.num)]
+
+
+class CampaignGroup(_Section):
+    """One family of runs: ``set`` fixes key paths for the group, ``sweeps`` adds (or replaces) sweeps."""
+
+    name: str = Field("", pattern=r"^[A-Za-z0-9_.-]*$")
+    set: dict[str, Any] = {}
+    sweeps: dict[str, Any] = {}
+
+
+class PredictionConfig(_Section):
+    """How rft_model predicts each run's gait: connection grid (min, max, n) [rad], directions, steps per cycle,
+    and the number of amplitudes on the RFT curves of the sweep figures."""
+
+    grid: tuple[float, float, int] = (-2.5, 2.5, 41)
+    directions: int = Field(24, ge=3)
+    steps: int = Field(400, ge=8)
+    curve_points: int = Field(25, ge=2)
+
+    @model_validator(mode="after")
+    def _grid(self):
+        lo, hi, n = self.grid
+        if not (-np.pi <= lo < hi <= np.pi) or n < 3:
+            raise ValueError(f"grid: (min, max, n) with -pi <= min < max <= pi and n >= 3, got {self.grid}")
+        return self
+
+
+class OutputsConfig(_Section):
+    figures: bool = True
+    report: Literal["markdown", "html", "none"] = "markdown"
+    figure_format: Literal["png", "svg", "pdf"] = "png"
+
+
+class CampaignSection(_Section):
+    """The [campaign] table.
+
+    name: names the default output folder (out/campaign/<name>).
+    law: the RFT law the DEM runs are compared with: "rft" (each run's [rft].law), a preset (viscous,
+        glass-3mm, plastic-6mm), a law file (JSON; relative paths from the config file's folder), or
+        "calibrate" (run ``validation.drag.run_drag`` on the base config first and use its drag_law.json).
+    sweeps: key path -> list of values, or {start, stop, num}; the runs are their cartesian product. Key paths
+        name config keys, e.g. ``"gait.amplitude" = [0.5, 1.0]`` (TOML dotted keys work too).
+    groups: [[campaign.groups]] tables (name, set, sweeps): each group is its own cartesian product of the
+        campaign's and its own sweeps, with ``set`` applied; without groups, one group of the campaign's sweeps.
+    workers: runs at once (the command line's --workers wins).
+    """
+
+    name: str = Field("campaign", pattern=r"^[A-Za-z0-9_.-]+$")
+    law: str = "rft"
+    sweeps: dict[str, Any] = {}
+    groups: tuple[CampaignGroup, ...] = ()
+    workers: int = Field(1, ge=1)
+    prediction: PredictionConfig = PredictionConfig()
+    outputs: OutputsConfig = OutputsConfig()
+
+
 class SwimConfig(_Section):
     bed: BedConfig = BedConfig()
     particles: ParticlesConfig = ParticlesConfig()
@@ -126,6 +195,7 @@ class SwimConfig(_Section):
     run: RunConfig = RunConfig()
     rft: RFTConfig = RFTConfig()
     drag: DragConfig = DragConfig()
+    campaign: CampaignSection | None = None  # read by the campaign runner only; not part of a run's digest
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -146,8 +216,8 @@ class SwimConfig(_Section):
         return make_gait(self.gait.name, self.gait.amplitude, self.gait.direction)
 
     def resolved(self) -> dict:
-        """The full config as plain data (every default filled in)."""
-        return json.loads(self.model_dump_json())
+        """The full config of one run as plain data (every default filled in; without the [campaign] table)."""
+        return json.loads(self.model_dump_json(exclude={"campaign"}))
 
     def digest(self) -> str:
         """A short hash of the resolved config (names run directories)."""
@@ -228,8 +298,8 @@ def merge(base: dict, extra: dict) -> dict:
     return out
 
 
-def load_config(path: str | Path | None = None, overrides: dict | None = None, schema=SwimConfig):
-    """Read, merge overrides into, and validate a config; raises ConfigError listing every problem."""
+def read_config_data(path: str | Path | None = None, overrides: dict | None = None) -> tuple[dict, str]:
+    """The TOML data of a config file (or {}) with overrides merged in, and the name to report errors under."""
     data: dict[str, Any] = {}
     source = "config"
     if path is not None:
@@ -240,8 +310,204 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None, s
             raise ConfigError([f"no such config file {path}"], source) from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
             raise ConfigError([f"not valid TOML: {err}"], source) from None
-    data = merge(data, overrides or {})
+    return merge(data, overrides or {}), source
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None, schema=SwimConfig):
+    """Read, merge overrides into, and validate a config; raises ConfigError listing every problem."""
+    data, source = read_config_data(path, overrides)
     try:
         return schema.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_errors(err), source) from None
+
+
+# ---------------------------------------------------------------------------------------------------- campaigns
+CAMPAIGN_LAWS = ("rft", "calibrate")  # besides presets and law files
+
+
+@dataclass(frozen=True)
+class CampaignRun:
+    """One expanded run: its group, the swept values (key path -> value) and its validated config."""
+
+    index: int
+    group: str
+    values: dict
+    config: SwimConfig
+
+    @property
+    def digest(self) -> str:
+        return self.config.digest()
+
+    def label(self) -> str:
+        parts = [self.group] if self.group else []
+        parts += [f"{k}={v}" for k, v in self.values.items()]
+        return " ".join(parts) or "base"
+
+
+def _is_range(value) -> bool:
+    return isinstance(value, dict) and "start" in value
+
+
+def flatten_key_paths(table: dict, prefix: str = "", stop=_is_range) -> dict[str, Any]:
+    """Nested tables to ``a.b`` key paths (TOML dotted keys and quoted "a.b" keys alike); ``stop`` leaves
+    matching dicts (sweep ranges) as values."""
+    out = {}
+    for key, value in table.items():
+        path = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, dict) and not stop(value):
+            out.update(flatten_key_paths(value, path, stop))
+        else:
+            out[path] = value
+    return out
+
+
+def _nest(flat: dict) -> dict:
+    nested: dict = {}
+    for path, value in flat.items():
+        node = nested
+        *parents, leaf = path.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return nested
+
+
+def check_key_path(path: str) -> str | None:
+    """None when ``path`` names a run-config key (section.key), else what is wrong with it."""
+    sections = {k: f.annotation for k, f in SwimConfig.model_fields.items() if k != "campaign"}
+    parts = path.split(".")
+    if len(parts) != 2 or parts[0] not in sections:
+        return f"not a config key path (section.key with section one of {', '.join(sections)})"
+    keys = sections[parts[0]].model_fields
+    if parts[1] not in keys:
+        return f"unknown key {parts[1]!r} of [{parts[0]}] (known: {', '.join(keys)})"
+    return None
+
+
+def _sweep_values(where: str, spec, problems: list[str]) -> list:
+    if _is_range(spec):
+        try:
+            return SweepRange.model_validate(spec).values()
+        except ValidationError as err:
+            problems += [f"{where}.{p}" for p in _format_errors(err)]
+            return []
+    if isinstance(spec, list):
+        if not spec:
+            problems.append(f"{where}: an empty list of values")
+        return list(spec)
+    problems.append(f"{where}: expected a list of values or {{start, stop, num}} (got {spec!r})")
+    return []
+
+
+def expand_campaign(base: dict, section: CampaignSection) -> tuple[list[tuple[str, dict, dict]], list[str]]:
+    """The runs of a campaign as (group, swept values, raw run data) and the problems of its sweeps."""
+    problems: list[str] = []
+    groups = section.groups or (CampaignGroup(),)
+    top = flatten_key_paths(section.sweeps)
+    out = []
+    for gi, group in enumerate(groups):
+        gwhere = f"campaign.groups.{gi}" if section.groups else "campaign"
+        fixed = flatten_key_paths(group.set, stop=lambda v: False)
+        own = flatten_key_paths(group.sweeps)
+        for path in fixed:
+            if (why := check_key_path(path)) is not None:
+                problems.append(f"{gwhere}.set.{path}: {why}")
+        sweeps: dict[str, list] = {}
+        for where, table in (("campaign.sweeps", top), (f"{gwhere}.sweeps", own)):
+            for path, spec in table.items():
+                if (why := check_key_path(path)) is not None:
+                    problems.append(f"{where}.{path}: {why}")
+                    continue
+                sweeps[path] = _sweep_values(f"{where}.{path}", spec, problems)
+        keys = list(sweeps)
+        for combo in itertools.product(*(sweeps[k] for k in keys)):
+            values = dict(zip(keys, combo))
+            out.append((group.name, values, merge(merge(base, _nest(fixed)), _nest(values))))
+    return out, problems
+
+
+def _check_campaign_law(law: str, source_dir: Path | None) -> tuple[str, str | None]:
+    """(the law as the campaign stores it, a problem or None)."""
+    from rft_model.laws import PRESET_NAMES
+
+    if law in CAMPAIGN_LAWS or law in PRESET_NAMES:
+        return law, None
+    path = Path(law)
+    if not path.is_absolute() and source_dir is not None and (source_dir / path).exists():
+        path = source_dir / path
+    if not path.is_file():
+        return law, (f"campaign.law: {law!r} is neither 'rft', 'calibrate', a preset ({', '.join(PRESET_NAMES)}) "
+                     "nor an existing law file")
+    return str(path.resolve()), None
+
+
+class CampaignConfig(SwimConfig):
+    """A run config plus its [campaign] table; ``runs()`` are the expanded, validated run configs."""
+
+    campaign: CampaignSection = CampaignSection()
+
+    def runs(self) -> list[CampaignRun]:
+        expanded, problems = expand_campaign(self.resolved(), self.campaign)
+        if problems:
+            raise ConfigError(problems)
+        out = []
+        for i, (group, values, data) in enumerate(expanded):
+            out.append(CampaignRun(index=i, group=group, values=values, config=SwimConfig.model_validate(data)))
+        return out
+
+    def campaign_resolved(self) -> dict:
+        """The whole campaign as plain data: the base run config and the [campaign] table."""
+        return {**self.resolved(), "campaign": json.loads(self.campaign.model_dump_json())}
+
+
+def load_campaign(path: str | Path | None = None, overrides: dict | None = None) -> CampaignConfig:
+    """Read and validate a campaign: its tables, its sweeps and every expanded run, all problems at once.
+
+    Problems of the base tables are reported once; a problem only some runs have is reported per run, named by
+    its group and swept values. Raises ConfigError before any run starts.
+    """
+    data, source = read_config_data(path, overrides)
+    source_dir = Path(path).resolve().parent if path is not None else None
+    raw_campaign = data.get("campaign", {})
+    base = {k: v for k, v in data.items() if k != "campaign"}
+    problems: list[str] = []
+    section = None
+    try:
+        section = _CampaignOnly.model_validate({"campaign": raw_campaign}).campaign
+    except ValidationError as err:
+        problems += _format_errors(err)
+        try:  # still check the sweeps and the law when only other keys of [campaign] are wrong
+            section = CampaignSection.model_validate(
+                {k: raw_campaign[k] for k in ("sweeps", "groups", "law") if k in raw_campaign})
+        except (ValidationError, TypeError):
+            section = None
+    base_problems: list[str] = []
+    try:
+        SwimConfig.model_validate(base)
+    except ValidationError as err:
+        base_problems = _format_errors(err)
+    problems += base_problems
+    if section is not None:
+        law, why = _check_campaign_law(section.law, source_dir)
+        if why:
+            problems.append(why)
+        section = section.model_copy(update={"law": law})
+        expanded, sweep_problems = expand_campaign(base, section)
+        problems += sweep_problems
+        for i, (group, values, run_data) in enumerate(expanded):  # (bad sweeps left out of the expansion)
+            try:
+                SwimConfig.model_validate(run_data)
+            except ValidationError as err:
+                label = " ".join(([group] if group else []) + [f"{k}={v!r}" for k, v in values.items()])
+                for p in _format_errors(err):
+                    if p not in base_problems:
+                        problems.append(f"campaign run {i} ({label}): {p}")
+    if problems:
+        raise ConfigError(problems, source)
+    return CampaignConfig.model_validate({**base, "campaign": section.model_dump()})
+
+
+class _CampaignOnly(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+    campaign: CampaignSection = CampaignSection()
