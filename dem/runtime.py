@@ -1,5 +1,6 @@
 """The one Taichi runtime of a process: explicit, idempotent initialisation.
 
+Vulkan and Metal need a device with f64 support (the engine is f64 throughout); CUDA and the CPU have it.
 Nothing in ``dem`` calls ``ti.init`` at import time.  Call :func:`init` once (tests do it in a session
 fixture); a second call with the same settings is a no-op, one with different settings raises, because
 Taichi cannot re-initialise without invalidating every field and compiled kernel of the process.

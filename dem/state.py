@@ -15,6 +15,7 @@ and torque about their own centre (world frame) are written by the engine (``Eng
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ HISTORY_KEYS = ("pair_history", "wall_history", "body_history")
 BODY_KEYS = ("body_half_extents", "body_position", "body_rotation", "body_velocity", "body_angular_velocity",
              "body_force", "body_torque")
 SCALAR_KEYS = ("step", "time", "forces_valid", "build_valid")
+_STATE_IDS = itertools.count()
 
 
 def _as_array(name, value, shape, dtype=np.float64):
@@ -137,6 +139,7 @@ class State:
         self.build_valid = False    # position_at_build is the neighbour-list build of the current memory order
         self.history = None         # dict of ndarrays when a Mindlin law is used (allocated by the engine)
         self.version = 0            # bumped by load_numpy so an engine knows to rebuild its neighbour list
+        self.uid = next(_STATE_IDS)  # never reused (unlike id()), so an engine cannot mistake a new state
 
     # ----------------------------------------------------------------------------------------------------
     @classmethod

@@ -382,7 +382,7 @@ class Engine:
         self._body_pf = ti.Vector.ndarray(3, ti.f64, shape=(max(b, 1), n_blocks))
         self._body_pt = ti.Vector.ndarray(3, ti.f64, shape=(max(b, 1), n_blocks))
         self._ensure_history(state)
-        self._bound = (id(state), state.version)
+        self._bound = (state.uid, state.version)
         if state.build_valid and self.grid.cells_in_order(state.position_at_build):
             # Restart path: the memory order is that of the last build; rebuild the very same list.
             self.grid.build(state.position_at_build, state.radius, state.position_at_build)
@@ -431,7 +431,7 @@ class Engine:
         h["pair_history"].from_numpy(pair)
 
     def _ensure_bound(self, state: State) -> None:
-        if self._bound != (id(state), state.version):
+        if self._bound != (state.uid, state.version):
             self._bind(state)
 
     # ---------------------------------------------------------------------------------------- rebuild
@@ -491,7 +491,7 @@ class Engine:
                         self._gravity, self.dt, self.uses_history, self._serial)
 
     def _body_half(self, state: State):
-        key = (id(state), state.version)
+        key = (state.uid, state.version)
         if getattr(self, "_half_key", None) != key:
             b = max(state.n_bodies, 1)
             half = np.ones((b, 3))

@@ -10,7 +10,8 @@ import dem.runtime
 
 @pytest.fixture(scope="session")
 def taichi_runtime():
-    return dem.runtime.init("cpu")
+    # One runtime per test session; reuse whatever another module initialised first.
+    return dem.runtime.settings() if dem.runtime.is_initialised() else dem.runtime.init("cpu")
 
 
 def _nd(arr, vec=True):

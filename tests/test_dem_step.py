@@ -14,7 +14,8 @@ import dem.runtime
 
 @pytest.fixture(scope="session")
 def taichi_runtime():
-    return dem.runtime.init("cpu")
+    # One runtime per test session; reuse whatever another module initialised first.
+    return dem.runtime.settings() if dem.runtime.is_initialised() else dem.runtime.init("cpu")
 
 
 def _dense_system(n_side=(7, 7, 6), seed=0, with_body=True, capacities=None, tangential="coulomb_nohistory"):
@@ -237,3 +238,26 @@ def test_kinetic_energy_and_dt(taichi_runtime):
         0.5 * np.sum(0.4 * d["mass"] * d["radius"]**2 * np.sum(d["angular_velocity"]**2, 1))
     assert engine.kinetic_energy(state) == pytest.approx(ke, rel=1e-12)
     assert engine.dt == model.dt
+
+
+def test_runtime_init_is_idempotent_and_refuses_other_settings(taichi_runtime):
+    assert dem.runtime.is_initialised()
+    same = dem.runtime.settings()
+    assert dem.runtime.init(same["arch"], same["threads"], same["debug"]) == taichi_runtime
+    with pytest.raises(RuntimeError, match="already initialised"):
+        dem.runtime.init(same["arch"], threads=7 if same["threads"] != 7 else 5)
+    with pytest.raises(ValueError, match="arch"):
+        dem.runtime.init("tpu")
+
+
+def test_state_round_trip_and_ids(taichi_runtime):
+    from dem.state import State
+    engine, state, _ = _dense_system(with_body=True)
+    engine.step(state, 30)
+    d = state.to_numpy()
+    again = State.from_numpy(d).to_numpy()
+    for key in d:
+        assert np.array_equal(d[key], again[key]), key
+    by_id = state.to_numpy(by_id=True)
+    assert np.array_equal(by_id["particle_id"], np.sort(d["particle_id"]))
+    assert not np.array_equal(d["particle_id"], by_id["particle_id"])     # the engine did reorder memory
