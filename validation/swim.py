@@ -14,7 +14,8 @@ rad), body velocity xi (middle-link frame components), alpha, alpha_dot, each li
 about the link centre), the net planar wrench. The record and the robot's state travel in every checkpoint, so
 a resumed run equals an unbroken one.
 
-Results (``summary.json`` and ``swim.h5`` in the run directory): the net displacement of each cycle, from that
+``swim.h5`` also holds ``/frames/average`` and ``/frames/optimal`` (pose and xi of those frames, computed from
+the record). Results (``summary.json`` and ``swim.h5`` in the run directory): the net displacement of each cycle, from that
 cycle's starting body frame, in body lengths and radians (directly comparable with ``sandswim predict``), in
 the middle-link frame and in the frame named by ``rft.frame``; their mean; the inertial number; the mean and
 largest particle overlaps.
@@ -87,6 +88,7 @@ class RobotCoupling:
         self.record = {k: [] for k in RECORD_FIELDS}
         self.overlaps = []  # (mean, max) per output step
         self._positions = None
+        self.last_step = -1  # the last step whose wrench was taken: a resumed run does not take it twice
 
     # -- the step -------------------------------------------------------------------------------------------
     def _wrench(self, sim):
@@ -104,14 +106,16 @@ class RobotCoupling:
         self._positions = pos
 
     def start(self, sim):
-        if sim.step == 0:  # fresh run: the bed was resettled with the links held at this pose
+        if sim.step == 0 and self.last_step < 0:  # fresh run: the bed resettled with the links held here
             forces, torques, wrench = self._wrench(sim)
             self._record(sim, forces, torques, wrench)
             self._advance_and_set(sim, forces, wrench)
+            self.last_step = 0
 
     def observe(self, sim):
-        if sim.step == 0:
+        if sim.step <= self.last_step:
             return
+        self.last_step = sim.step
         dt = self.schedule.dt
         forces, torques, wrench = self._wrench(sim)
         self.robot.kick(self.rs, wrench, forces[:, 2].sum(), 0.5 * dt)
@@ -139,15 +143,38 @@ class RobotCoupling:
 
     # -- checkpointing --------------------------------------------------------------------------------------
     def extra_state(self) -> dict:
-        out = {"robot": self.rs.to_dict(), "overlaps": np.asarray(self.overlaps, float).reshape(-1, 2)}
+        out = {"robot": self.rs.to_dict(), "overlaps": np.asarray(self.overlaps, float).reshape(-1, 2),
+               "last_step": int(self.last_step)}
         out["record"] = {k: np.asarray(v) for k, v in self.record.items()}
         return out
 
     def restore(self, extra: dict):
         self.rs = RobotState.from_dict(extra["robot"])
+        self.last_step = int(extra["last_step"])
         self.overlaps = [tuple(x) for x in np.asarray(extra["overlaps"]).reshape(-1, 2)]
         rec = extra["record"]
         self.record = {k: [np.asarray(x) if k != "step" else int(x) for x in np.asarray(rec[k])] for k in RECORD_FIELDS}
+
+
+def swim_model_and_schedule(cfg):
+    """The DEM model of a swim, with its time step shortened to fit whole steps in a period and the ramp."""
+    base = dem_model(cfg, 3)
+    radius = 0.5 * cfg.particles.diameter * (1 - cfg.bed.polydispersity)
+    mass = cfg.particles.density * 4 / 3 * math.pi * radius**3
+    schedule = make_schedule(cfg, base.resolve_dt(radius, mass, n_bodies=3))
+    return base.replace(dt=schedule.dt), schedule
+
+
+def prepare_fresh(cfg, bed, model, schedule):
+    """Bury the straight robot in a settled bed: (engine, state, coupling, setup info)."""
+    robot = make_robot(cfg, schedule)
+    rs = initial_robot_state(cfg, float(bed.info["surface_height"]))
+    pos, rot, _, _ = robot.link_frames(rs)
+    setup = bury(cfg, bed, pos, rot, robot.half_extents(), model=model)
+    coupling = RobotCoupling(robot, rs, schedule, cfg.run.output_every, setup.engine)
+    info = {"surface_height": setup.surface_height, "removed_particles": setup.removed,
+            "n_particles": setup.state.n_particles}
+    return setup.engine, setup.state, coupling, info
 
 
 def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict:
@@ -172,11 +199,7 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
     ensure_runtime(cfg)
     t0 = wallclock.perf_counter()
 
-    base = dem_model(cfg, 3)
-    spec_radius = 0.5 * cfg.particles.diameter * (1 - cfg.bed.polydispersity)
-    mass = cfg.particles.density * 4 / 3 * math.pi * spec_radius**3
-    schedule = make_schedule(cfg, base.resolve_dt(spec_radius, mass, n_bodies=3))
-    model = base.replace(dt=schedule.dt)
+    model, schedule = swim_model_and_schedule(cfg)
     resumed = checkpoint_path.exists()
     if resumed:
         ck = read_checkpoint(checkpoint_path)
@@ -189,15 +212,8 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
         setup_info = ck.extra_state["setup"]
         start_step = ck.step
     else:
-        robot = make_robot(cfg, schedule)
         bed, _ = settled_bed(cfg, cache=cache)
-        rs = initial_robot_state(cfg, float(bed.info["surface_height"]))
-        pos, rot, _, _ = robot.link_frames(rs)
-        setup = bury(cfg, bed, pos, rot, robot.half_extents(), model=model)
-        engine, state = setup.engine, setup.state
-        coupling = RobotCoupling(robot, rs, schedule, cfg.run.output_every, engine)
-        setup_info = {"surface_height": setup.surface_height, "removed_particles": setup.removed,
-                      "n_particles": state.n_particles}
+        engine, state, coupling, setup_info = prepare_fresh(cfg, bed, model, schedule)
         start_step = 0
 
     def extra():
@@ -208,17 +224,16 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
     sim = Simulation(engine, state, observers=[coupling], checkpoint_path=checkpoint_path,
                      checkpoint_every=cfg.run.checkpoint_every, extra_state=extra, step=start_step,
                      progress=progress)
-    if resumed:
-        sim._observed_step = start_step  # the checkpointed step was already observed before it was written
     remaining = schedule.total_steps - sim.step
     n = remaining if stop_after is None else min(remaining, int(stop_after))
     sim.run(n)
     if sim.step < schedule.total_steps:
         return {"finished": False, "step": sim.step, "total_steps": schedule.total_steps}
-    summary = analyse(cfg, schedule, coupling, setup_info)
+    frames = body_frames(cfg)
+    summary = analyse(cfg, schedule, coupling, setup_info, frames)
     summary.update({"config_digest": digest, "wall_time_s_this_call": wallclock.perf_counter() - t0,
                     "finished": True})
-    write_swim_h5(out / "swim.h5", cfg, schedule, coupling, summary)
+    write_swim_h5(out / "swim.h5", cfg, coupling, summary, frames)
     _write_atomic(summary_path, json.dumps(summary, indent=2))
     checkpoint_path.unlink(missing_ok=True)
     return summary
@@ -238,18 +253,37 @@ def cycle_displacements(cfg, schedule: Schedule, record: dict):
     return np.array(out)
 
 
-def analyse(cfg, schedule, coupling, setup_info) -> dict:
+def body_frames(cfg) -> dict:
+    """rft_model's other body frames, in BL units: the equal-weight average frame and the optimal frame of the
+    configured RFT law (minimum perturbation over +-2.5 rad)."""
     from rft_model.laws import load_law
-    from rft_model.predict import Predictor
+    from rft_model.predict import Predictor, make_frame
 
+    return {"average": make_frame("average"), "optimal": Predictor(load_law(cfg.rft.law), "optimal").frame}
+
+
+def record_in_frame(record: dict, frame, body_length: float):
+    """World poses (T, 3) and body velocities (T, 3) of frame h = g beta(alpha) (m, rad; beta scaled from BL)."""
+    scale = np.array([body_length, body_length, 1.0])
+    alpha, alpha_dot = record["alpha"], record["alpha_dot"]
+    beta = frame.beta(alpha) * scale
+    dbeta = frame.dbeta(alpha) * scale[:, None]
+    poses = se2.compose(record["pose"], beta)
+    beta_dot = np.einsum("trc,tc->tr", dbeta, alpha_dot)
+    c, s_ = np.cos(beta[:, 2]), np.sin(beta[:, 2])
+    left = np.stack([c * beta_dot[:, 0] + s_ * beta_dot[:, 1], -s_ * beta_dot[:, 0] + c * beta_dot[:, 1],
+                     beta_dot[:, 2]], -1)
+    return poses, se2.adjoint_inverse(beta, record["xi"]) + left
+
+
+def analyse(cfg, schedule, coupling, setup_info, frames) -> dict:
     record = {k: np.asarray(v) for k, v in coupling.record.items()}
     per_cycle = cycle_displacements(cfg, schedule, record)
     frame_name = cfg.rft.frame
     result = {"displacement_per_cycle": per_cycle.mean(0).tolist(), "cycles": schedule.cycles,
               "per_cycle": per_cycle.tolist(), "frame": "middle", "units": "x, y in body lengths; theta in rad"}
     if frame_name != "middle":
-        predictor_frame = Predictor(load_law(cfg.rft.law), frame_name).frame
-        beta0 = predictor_frame.beta(cfg.gait_object().shape(0.0))
+        beta0 = frames[frame_name].beta(cfg.gait_object().shape(0.0))
         moved = np.array([displacement_in_frame(d, beta0) for d in per_cycle])
         result[f"displacement_per_cycle_{frame_name}"] = moved.mean(0).tolist()
         result[f"per_cycle_{frame_name}"] = moved.tolist()
@@ -269,7 +303,7 @@ def analyse(cfg, schedule, coupling, setup_info) -> dict:
     return result
 
 
-def write_swim_h5(path: Path, cfg, schedule, coupling, summary):
+def write_swim_h5(path: Path, cfg, coupling, summary, frames):
     record = {k: np.asarray(v) for k, v in coupling.record.items()}
     units = {"step": "1", "time": "s", "pose": "m, m, rad (middle-link frame in the world)",
              "xi": "m/s, m/s, rad/s (middle-link frame components)", "alpha": "rad", "alpha_dot": "rad/s",
@@ -282,6 +316,13 @@ def write_swim_h5(path: Path, cfg, schedule, coupling, summary):
             for k, v in record.items():
                 g[k] = v
                 g[k].attrs["units"] = units[k]
+            for name, frame in frames.items():
+                poses, xi = record_in_frame(record, frame, 3 * cfg.robot.link_length)
+                fg = f.create_group(f"frames/{name}")
+                fg["pose"], fg["xi"] = poses, xi
+                fg["pose"].attrs["units"] = f"m, m, rad ({name} frame in the world)"
+                fg["xi"].attrs["units"] = f"m/s, m/s, rad/s ({name} frame components)"
+                fg.attrs["frame"] = json.dumps(frame.describe())
             f["displacement_per_cycle"] = np.asarray(summary["per_cycle"])
             f["displacement_per_cycle"].attrs["units"] = "BL, BL, rad (each cycle's starting middle-link frame)"
             f.attrs.update({"config": json.dumps(cfg.resolved()), "summary": json.dumps(summary),
