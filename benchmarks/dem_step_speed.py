@@ -10,7 +10,10 @@
     under gravity.  About 12 neighbours per sphere in the Verlet list (a settled bed has fewer contacts): a
     pessimistic stand-in.
 
-Prints one JSON object: particle_steps_per_s of ``Engine.step`` and the seconds per step of its parts
+Prints one JSON object: particle_steps_per_s of ``Engine.step`` (wall clock) and particle_steps_per_cpu_s (process
+CPU time, all threads: on a machine shared with other jobs this is the steadier figure; with T threads and no
+contention the wall-clock rate is about T times it when the step scales), the 1-minute load average, the
+seconds per step of its parts
 (kick+drift pass, force pass, neighbour rebuild + reorder), the mean Verlet-list length, rebuilds, and the
 engine's own count of device bytes per particle.
 """
@@ -18,6 +21,7 @@ engine's own count of device bytes per particle.
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -94,10 +98,12 @@ def main():
     ti.sync()
     setup = time.perf_counter() - t0
     r0 = engine.rebuilds
+    c0 = time.process_time()
     t0 = time.perf_counter()
     engine.step(state, args.steps)
     ti.sync()
     total = time.perf_counter() - t0
+    cpu_total = time.process_time() - c0
     rebuilds = engine.rebuilds - r0
     n = state.n_particles
 
@@ -121,7 +127,9 @@ def main():
     print(json.dumps({
         "particles": n, "threads": args.threads, "arch": runtime.settings()["actual_arch"], "bed": args.bed,
         "steps": args.steps, "seconds": total, "particle_steps_per_s": n * args.steps / total,
-        "seconds_per_step": total / args.steps, "force_pass_s": force_s, "kick_drift_pass_s": drift_s,
+        "seconds_per_step": total / args.steps, "cpu_seconds": cpu_total,
+        "particle_steps_per_cpu_s": n * args.steps / cpu_total,
+        "load_average_1min": os.getloadavg()[0], "force_pass_s": force_s, "kick_drift_pass_s": drift_s,
         "rebuild_s": rebuild_s, "rebuilds_in_timed_steps": rebuilds,
         "mean_verlet_neighbours": float(counts.mean()), "contacts_per_particle": 2 * stats["contacts"] / n,
         "mean_overlap_over_diameter": stats["mean_overlap_over_diameter"],
