@@ -112,7 +112,8 @@ class State:
     """Device arrays of one particle system (+ bodies).  Build with :meth:`from_particles` or :meth:`from_numpy`.
 
     Attributes (Taichi ndarrays, memory order): position, velocity, angular_velocity, force, torque,
-    position_at_build (vec3 f64); radius, mass (f64); particle_id (i32).  Bodies: body_position,
+    position_at_build (vec3 f64); radius, mass (f64); particle_id (i32).  force/torque are the totals of the
+    last force evaluation (gravity and every contact; torque about the sphere centre).  Bodies: body_position,
     body_velocity, body_angular_velocity, body_force, body_torque (vec3), body_rotation (3x3).
     Host attributes: n_particles, n_bodies, body_half_extents (B,3), step, time, forces_valid, build_valid.
     """

@@ -351,7 +351,7 @@ class Engine:
             i = int(np.argmax(outside))
             raise ValueError(f"particle {int(d['particle_id'][i])} at {pos[i].tolist()} m is outside the container "
                              f"(x, y in [{lo[:2].tolist()}, {hi[:2].tolist()}], z in [{lo[2]}, {top}])")
-        if state.n_bodies and not isinstance(self.model.particle_body, type(self.model.particle_wall)):
+        if state.n_bodies:
             self.model.body_law(state.n_bodies - 1)   # raises when a per-body law is missing
         return self.model.resolve_dt(float(radius.min()), float(mass.min()), max(state.n_bodies, 1))
 

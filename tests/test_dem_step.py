@@ -18,7 +18,8 @@ def taichi_runtime():
     return dem.runtime.settings() if dem.runtime.is_initialised() else dem.runtime.init("cpu")
 
 
-def _dense_system(n_side=(7, 7, 6), seed=0, with_body=True, capacities=None, tangential="coulomb_nohistory"):
+def _dense_system(n_side=(7, 7, 6), seed=0, with_body=True, capacities=None, tangential="coulomb_nohistory",
+                  two_bodies=False):
     from dem.model import Container, ContactLaw, Material, Model
     from dem.state import ParticleArrays, State
     from dem.step import Engine
@@ -35,6 +36,15 @@ def _dense_system(n_side=(7, 7, 6), seed=0, with_body=True, capacities=None, tan
                   particle_wall=ContactLaw(friction=0.3, x_gamma_t=1.3, tangential=tangential),
                   particle_body=ContactLaw(friction=0.4, x_gamma_t=0.5, tangential=tangential),
                   container=Container((0, 0, 0), (0.042, 0.042, 0.1)), dt=1e-5)
+    if two_bodies:
+        model = model.replace(particle_body=(ContactLaw(friction=0.4, x_gamma_t=0.5),
+                                             ContactLaw(friction=0.05, x_gamma_t=2.0, restitution=0.9)))
+        half = [[0.008, 0.004, 0.003], [0.005, 0.005, 0.005]]
+        state = State.from_particles(pa, body_half_extents=half)
+        engine = Engine(model, capacities)
+        engine.set_bodies(state, [[0.021, 0.02, 0.02], [0.01, 0.03, 0.012]], [np.eye(3), np.eye(3)],
+                          [[0.05, 0, 0], [0, 0, -0.1]], [[0, 0, 2.0], [1.0, 0, 0]])
+        return engine, state, model
     half = [[0.008, 0.004, 0.003]] if with_body else None
     state = State.from_particles(pa, body_half_extents=half)
     engine = Engine(model, capacities)
@@ -104,6 +114,18 @@ def test_forces_match_brute_force(taichi_runtime):
     engine.prepare(fresh)
     f_ref, t_ref, _, _ = _brute_force(engine, fresh, model)
     np.testing.assert_allclose(fresh.force.to_numpy(), f_ref, rtol=1e-9, atol=1e-11 * np.abs(f_ref).max())
+
+
+def test_per_body_contact_laws_match_brute_force(taichi_runtime):
+    engine, state, model = _dense_system(two_bodies=True)
+    engine.prepare(state)
+    f_ref, t_ref, bf_ref, bt_ref = _brute_force(engine, state, model)
+    bf, bt = engine.body_wrenches(state)
+    assert np.all(np.abs(bf_ref).max(axis=1) > 0)            # both bodies touch particles
+    scale = np.abs(f_ref).max()
+    np.testing.assert_allclose(state.force.to_numpy(), f_ref, rtol=1e-9, atol=1e-11 * scale)
+    np.testing.assert_allclose(bf, bf_ref, rtol=1e-9, atol=1e-11 * scale)
+    np.testing.assert_allclose(bt, bt_ref, rtol=1e-9, atol=1e-13 * scale)
 
 
 def test_neighbour_overflow_grows_and_gives_same_forces(taichi_runtime):
