@@ -2,7 +2,8 @@
 
 Subcommands: ``connection`` (a connection field to HDF5), ``predict`` (one gait's displacement per cycle),
 ``figures`` (the paper's RFT figures), ``verify`` (the DEM verification suite), ``swim`` (the robot in a DEM
-bed), ``drag`` (DEM link-drag calibration of a granular law). Bad input ends with a one-line
+bed), ``drag`` (DEM link-drag calibration of a granular law), ``campaign run`` / ``campaign report`` (a config's
+sweeps of DEM runs compared with RFT; ``validation.campaign``). Bad input ends with a one-line
 ``sandswim: error: ...`` and exit status 2, before any long work.
 """
 
@@ -210,6 +211,29 @@ def cmd_drag(args):
     return 0
 
 
+def cmd_campaign_run(args):
+    from validation.campaign import run_campaign
+    from validation.config import load_campaign, parse_overrides
+
+    campaign = load_campaign(args.config, parse_overrides(args.set))
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    result = run_campaign(campaign, args.out, workers=args.workers, executor=args.executor,
+                          scheduler=args.scheduler, cache=not args.no_cache, source=args.config)
+    done = sum(r is not None and r["status"] in ("finished", "skipped") for r in result["runs"])
+    print(json.dumps(result) if args.json else
+          f"{result['out']}: {done} of {len(result['runs'])} runs finished; report {result['report']}")
+    return 1 if result["failed"] else 0
+
+
+def cmd_campaign_report(args):
+    from validation.report import report_campaign
+
+    result = report_campaign(args.run_dir)
+    print(json.dumps(result) if args.json else f"{args.run_dir}: report {result['report']}")
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="sandswim", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -243,6 +267,23 @@ def build_parser():
     p = sub.add_parser("drag", help="DEM drag of one link -> a granular law file")
     _add_run_options(p)
     p.set_defaults(func=cmd_drag)
+
+    p = sub.add_parser("campaign", help="config-driven DEM campaigns compared with RFT, and their reports")
+    csub = p.add_subparsers(dest="campaign_command", required=True)
+    c = csub.add_parser("run", help="run every run of a campaign config (skips finished, resumes unfinished)")
+    c.add_argument("config", help="TOML config with a [campaign] table")
+    c.add_argument("--out", default=None, help="campaign folder (default out/campaign/<campaign.name>)")
+    c.add_argument("--workers", type=int, default=None, help="runs at once (default campaign.workers)")
+    c.add_argument("--executor", default="local", choices=("local", "dask"))
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS", help="dask scheduler (default: a LocalCluster)")
+    c.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override any config key")
+    c.add_argument("--no-cache", action="store_true", help="settle fresh beds instead of using the bed cache")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_campaign_run)
+    c = csub.add_parser("report", help="comparisons, figures and report of a campaign folder")
+    c.add_argument("run_dir", help="the campaign folder (holds campaign.json)")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_campaign_report)
 
     p = sub.add_parser("verify", help="run the DEM verification suite")
     p.add_argument("--json", action="store_true", help="one JSON object per check")

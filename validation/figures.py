@@ -183,3 +183,118 @@ def drag_law_figure(data, out_dir):
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     return _save(fig, out_dir, "drag_law.png")
+
+
+# ------------------------------------------------------------------------------------ campaign comparisons
+# Drawn from ``validation.compare``'s comparison.h5 (``load_comparison``): DEM beside rft_model, BL and rad.
+_DEM_STYLE = dict(color="k", lw=1.6, alpha=0.6, zorder=3)
+_PRED_COLOURS = {"rft": "tab:blue", "connection": "tab:orange", "ccf": "tab:green"}
+
+
+def _save_as(fig, out_dir, name, fmt):
+    return _save(fig, out_dir, f"{name}.{fmt}")
+
+
+def campaign_run_figure(data, digest, out_dir, fmt="png"):
+    """Fig. 3C for one run: xi(s) per cycle and the displacement over a cycle, DEM (every cycle) beside nonlinear
+    RFT and the connection integral, the CCF estimate as a marker at s = 1."""
+    base = f"runs/{digest}"
+    attrs = data[f"attrs/{base}"]
+    phase, cycle = data[f"{base}/dem/phase"], data[f"{base}/dem/cycle"]
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
+    names = ("x (BL)", "y (BL)", r"$\theta$ (rad)")
+    for r in range(3):
+        ax_xi, ax_d = axes[0, r], axes[1, r]
+        for k in np.unique(cycle):
+            sel = cycle == k
+            lab = "DEM" if k == 0 else None
+            ax_xi.plot(phase[sel], data[f"{base}/dem/xi"][sel, r], **_DEM_STYLE, label=lab)
+            ax_d.plot(phase[sel], data[f"{base}/dem/displacement"][sel, r], **_DEM_STYLE, label=lab)
+        for p in ("rft", "connection"):
+            ls, name = _PRED_STYLE[p]
+            ax_xi.plot(data[f"{base}/{p}/phase"], data[f"{base}/{p}/xi"][:, r], ls=ls, color=_PRED_COLOURS[p],
+                       label=name)
+            ax_d.plot(data[f"{base}/{p}/displacement_phase"], data[f"{base}/{p}/displacement"][:, r], ls=ls,
+                      color=_PRED_COLOURS[p], label=name)
+        ax_d.plot([1.0], [data[f"{base}/ccf/net"][r]], "s", color=_PRED_COLOURS["ccf"], label=_PRED_STYLE["ccf"][1])
+        ax_xi.set(title=f"$\\xi_{{{ROWS[r]}}}$ T", ylabel=f"{names[r]} per cycle")
+        ax_d.set(xlabel="gait phase t / T", ylabel=f"displacement {names[r]}")
+        ax_xi.grid(alpha=0.3)
+        ax_d.grid(alpha=0.3)
+    axes[1, 0].legend(fontsize=7)
+    fig.suptitle(f"{attrs['label']} ({attrs['gait']}, amplitude {attrs['amplitude']:g}, {attrs['direction']}, "
+                 f"{attrs['frequency']:g} Hz): {attrs['frame']} frame, law {Path(str(attrs['law'])).name}",
+                 fontsize=10)
+    return _save_as(fig, out_dir, f"fig3c_{digest}", fmt)
+
+
+def _sweep_axes(data, label, component, ax, ylabel):
+    base = f"sweeps/{label}"
+    amp = data[f"{base}/amplitude"]
+    for p in PREDICTION_ORDER:
+        ls, name = _PRED_STYLE[p]
+        if len(amp):
+            ax.plot(amp, data[f"{base}/{p}"][:, component], ls=ls, color=_PRED_COLOURS[p], label=name)
+    ax.errorbar(data[f"{base}/dem_amplitude"], data[f"{base}/dem_mean"][:, component],
+                yerr=data[f"{base}/dem_std"][:, component], fmt="o", color="k", capsize=3,
+                label="DEM (mean, std over cycles)")
+    ax.axhline(0, color="0.6", lw=0.6)
+    ax.set(xlabel="amplitude (rad)", ylabel=ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+PREDICTION_ORDER = ("rft", "connection", "ccf")
+
+
+def campaign_sweep_figures(data, out_dir, fmt="png"):
+    """Figs. 5A (x displacement per cycle vs circle amplitude) and 5B (net rotation per cycle vs figure-eight
+    amplitude): DEM points over the RFT curves; one figure per sweep in the data."""
+    paths = []
+    labels = sorted({k.split("/")[1] for k in data if k.startswith("sweeps/")})
+    for label in labels:
+        attrs = data[f"attrs/sweeps/{label}"]
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        if attrs["gait"] == "circle":
+            _sweep_axes(data, label, 0, ax, "x displacement per cycle (BL)")
+            ax.set_title(f"Fig. 5A: {attrs['direction']} circles, {attrs['frame']} frame", fontsize=10)
+            name = f"fig5a_{label}"
+        else:
+            _sweep_axes(data, label, 2, ax, r"net rotation per cycle $\theta$ (rad)")
+            ax.set_title(f"Fig. 5B: figure-eights, {attrs['frame']} frame", fontsize=10)
+            name = f"fig5b_{label}"
+        paths.append(_save_as(fig, out_dir, name, fmt))
+    return paths
+
+
+def campaign_agreement_figure(data, out_dir, fmt="png"):
+    """Every run's DEM displacement per cycle against each prediction, per component (the 1:1 line dashed)."""
+    digests = sorted({k.split("/")[1] for k in data if k.startswith("runs/") and k.endswith("/dem/mean")})
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    names = ("x (BL)", "y (BL)", r"$\theta$ (rad)")
+    for r, ax in enumerate(axes):
+        lo, hi = 0.0, 0.0
+        for p, marker in zip(PREDICTION_ORDER, "o^s"):
+            pred = [data[f"runs/{d}/{p}/net"][r] for d in digests]
+            dem = [data[f"runs/{d}/dem/mean"][r] for d in digests]
+            ax.plot(pred, dem, marker, color=_PRED_COLOURS[p], ls="none", label=_PRED_STYLE[p][1])
+            lo, hi = min([lo, *pred, *dem]), max([hi, *pred, *dem])
+        pad = 0.05 * (hi - lo or 1.0)
+        ax.plot([lo - pad, hi + pad], [lo - pad, hi + pad], "k--", lw=0.7)
+        ax.set(xlabel=f"predicted {names[r]} per cycle", ylabel=f"DEM {names[r]} per cycle")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("DEM against rft_model, every run (same law, frame, gait)", fontsize=10)
+    return _save_as(fig, out_dir, "dem_vs_rft", fmt)
+
+
+def draw_campaign_figures(data, out_dir, fmt="png"):
+    """Every campaign figure: one Fig. 3C per run, the sweep figures, the agreement plot; returns the paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    digests = sorted({k.split("/")[1] for k in data if k.startswith("runs/") and k.endswith("/dem/mean")})
+    paths = [campaign_run_figure(data, d, out_dir, fmt) for d in digests]
+    paths += campaign_sweep_figures(data, out_dir, fmt)
+    if digests:
+        paths.append(campaign_agreement_figure(data, out_dir, fmt))
+    return paths

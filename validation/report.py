@@ -1,0 +1,101 @@
+"""The campaign report: ``OUT/report.md`` (or report.html) with the run table and every figure.
+
+``report_campaign(out)`` recomputes the comparisons from the saved runs (``validation.compare``: data first),
+draws the figures from that data (``validation.figures``), then writes the report, which links the figures
+and the data files by relative paths (the folder can be moved or archived whole).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+from pathlib import Path
+
+from .compare import COMPONENTS, compare_campaign, load_comparison, read_summary_csv
+
+TABLE_COLUMNS = (["index", "label", "status", "gait", "amplitude", "direction", "frequency_hz"]
+                 + [f"dem_{c}" for c in COMPONENTS] + [f"rft_{c}" for c in COMPONENTS]
+                 + [f"dem_over_rft_{c}" for c in COMPONENTS] + ["inertial_number", "max_overlap_over_diameter"])
+
+
+def _fmt(value: str) -> str:
+    try:
+        x = float(value)
+    except ValueError:
+        return value
+    return value if value.lstrip("-").isdigit() else f"{x:.4g}"
+
+
+def _markdown(manifest, rows, figures, out: Path) -> str:
+    cfg = manifest["config"]
+    lines = [f"# Campaign `{manifest['name']}`", "",
+             f"Config: `{manifest.get('source')}`. Comparison law: `{manifest['law']}`. "
+             f"Runs: {len(rows)} ({sum(r['status'] == 'finished' for r in rows)} finished).", "",
+             "Units: displacement per cycle in body lengths (BL = 3 link lengths) and radians, in each run's "
+             "`rft.frame`; DEM values are the mean over the run's cycles. `dem_over_rft_*` = DEM / nonlinear RFT. "
+             "The inertial number and the largest particle overlap (in diameters) say how far a run is from the "
+             "quasi-static, stiff-particle regime RFT assumes.", "",
+             "## Runs", "",
+             "| " + " | ".join(TABLE_COLUMNS) + " |", "|" + "---|" * len(TABLE_COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(str(r.get(c, ""))) for c in TABLE_COLUMNS) + " |")
+    lines += ["", "Full table (every prediction, relative differences, overlaps, wall times): "
+              "[comparison/summary.csv](comparison/summary.csv); trajectories: "
+              "[comparison/comparison.h5](comparison/comparison.h5).", "", "## Figures", ""]
+    for p in figures:
+        rel = os.path.relpath(p, out)
+        lines += [f"### {Path(p).stem}", "", f"![{Path(p).stem}]({rel})", ""]
+    failed = [r for r in manifest["runs"] if r.get("error")]
+    if failed:
+        lines += ["## Failed runs", ""] + [f"- run {r['index']} ({r['label']}, {r['digest']}): {r['error']}"
+                                           for r in failed] + [""]
+    lines += ["## Campaign config", "", "```json", json.dumps(cfg, indent=2), "```", ""]
+    return "\n".join(lines)
+
+
+def _html(manifest, rows, figures, out: Path) -> str:
+    esc = html.escape
+    head = "".join(f"<th>{esc(c)}</th>" for c in TABLE_COLUMNS)
+    body = "".join("<tr>" + "".join(f"<td>{esc(_fmt(str(r.get(c, ''))))}</td>" for c in TABLE_COLUMNS) + "</tr>"
+                   for r in rows)
+    figs = "".join(f"<h3>{esc(Path(p).stem)}</h3><img src='{esc(os.path.relpath(p, out))}' style='max-width:100%'>"
+                   for p in figures)
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(manifest['name'])}</title></head><body>"
+            f"<h1>Campaign {esc(manifest['name'])}</h1><p>Comparison law: {esc(str(manifest['law']))}. Units: BL and "
+            f"rad per cycle in each run's rft.frame.</p><table border='1'><tr>{head}</tr>{body}</table>"
+            f"<p><a href='comparison/summary.csv'>summary.csv</a>, <a href='comparison/comparison.h5'>"
+            f"comparison.h5</a></p>{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(manifest['config'], indent=2))}"
+            f"</pre></body></html>")
+
+
+def write_report(out_dir, figures, fmt: str = "markdown") -> Path:
+    from .campaign import read_manifest
+
+    out = Path(out_dir)
+    manifest = read_manifest(out)
+    rows = read_summary_csv(out / "comparison" / "summary.csv")
+    text = (_html if fmt == "html" else _markdown)(manifest, rows, figures, out)
+    path = out / ("report.html" if fmt == "html" else "report.md")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path
+
+
+def report_campaign(out_dir) -> dict:
+    """Comparisons (data), figures (from the data) and the report of the campaign folder ``out_dir``."""
+    from .campaign import read_manifest
+    from .figures import draw_campaign_figures
+
+    out = Path(out_dir)
+    manifest = read_manifest(out)
+    outputs = manifest["config"]["campaign"]["outputs"]
+    result = compare_campaign(out)
+    figures = []
+    if outputs["figures"]:
+        figures = draw_campaign_figures(load_comparison(result["comparison"]), out / "comparison" / "figures",
+                                        outputs["figure_format"])
+    report = None if outputs["report"] == "none" else write_report(out, figures, outputs["report"])
+    return {"comparison": result["comparison"], "csv": result["csv"], "figures": [str(p) for p in figures],
+            "report": None if report is None else str(report)}
