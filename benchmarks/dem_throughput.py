@@ -11,6 +11,9 @@ fill). It is settled once (``dem.bed.build_bed``) and then taken from the bed ca
 
 Timing: ``--warmup`` steps (kernel compilation, first neighbour build), then ``--steps`` steps timed
 with a wall clock around ``engine.step`` (synchronised). particle_steps_per_s = N * steps / seconds.
+Also reported: the process CPU time of the timed steps and particle_steps_per_cpu_s (for LAMMPS from
+its "% CPU use" line), and the 1-minute load average: on a shared machine the wall-clock figures
+drop with the load, the per-CPU-second ones much less.
 
 Memory: ``memory_bytes_per_particle`` is the marginal resident memory per particle, measured as the
 difference of the resident set size (VmRSS) of two fresh, spawned processes that each load the bed
@@ -138,16 +141,18 @@ def time_engine(model, particles, warmup: int, steps: int) -> dict:
     engine.step(state, warmup)
     ti.sync()
     rebuilds0 = engine.rebuilds
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     engine.step(state, steps)
     ti.sync()
     seconds = time.perf_counter() - t0
+    cpu_seconds = time.process_time() - c0
     problem = engine.health(state)
     if problem is not None:
         raise RuntimeError(f"benchmark bed blew up: particle {problem[0]}: {problem[1]}")
     n = state.n_particles
     overlap = engine.overlap_stats(state)
     return {"seconds": seconds, "particle_steps_per_s": n * steps / seconds,
+            "cpu_seconds": cpu_seconds, "particle_steps_per_cpu_s": n * steps / cpu_seconds,
             "field_bytes_per_particle": engine.memory_bytes_per_particle(state),
             "neighbour_rebuilds": engine.rebuilds - rebuilds0,
             "mean_overlap_over_diameter": overlap["mean_overlap_over_diameter"]}
@@ -238,6 +243,7 @@ def lammps_command(data: Path, model, skin: float, warmup: int, steps: int, rank
 
 
 LOOP_TIME = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
+CPU_USE = re.compile(r"([0-9.]+)% CPU use with (\d+) MPI tasks")
 
 
 def run_lammps(particles: dict, model, skin: float, warmup: int, steps: int, ranks: int,
@@ -261,8 +267,14 @@ def run_lammps(particles: dict, model, skin: float, warmup: int, steps: int, ran
         raise RuntimeError(f"LAMMPS lost atoms: {atoms} of {len(particles['position'])} remain")
     if not keep_dir:
         shutil.rmtree(workdir, ignore_errors=True)
-    return {"particle_steps_per_s": atoms * nsteps / seconds, "seconds": seconds, "ranks": int(procs),
-            "steps": nsteps, "command": " ".join(cmd)}
+    result = {"particle_steps_per_s": atoms * nsteps / seconds, "seconds": seconds, "ranks": int(procs),
+              "steps": nsteps, "command": " ".join(cmd)}
+    cpu = CPU_USE.findall(out.stdout)
+    if cpu:  # LAMMPS's own "% CPU use" (per task) of the timed run
+        percent, tasks = float(cpu[-1][0]), int(cpu[-1][1])
+        result["cpu_seconds"] = seconds * percent / 100.0 * tasks
+        result["particle_steps_per_cpu_s"] = atoms * nsteps / max(result["cpu_seconds"], 1e-12)
+    return result
 
 
 def main(argv=None) -> int:
@@ -280,6 +292,9 @@ def main(argv=None) -> int:
               "memory_bytes_per_particle": None,
               "field_bytes_per_particle": timing["field_bytes_per_particle"],
               "steps": args.steps, "warmup": args.warmup, "seconds": timing["seconds"],
+              "cpu_seconds": timing["cpu_seconds"],
+              "particle_steps_per_cpu_s": timing["particle_steps_per_cpu_s"],
+              "load_average_1min": os.getloadavg()[0],
               "arch": args.arch, "dt": DT, "footprint_m": model.container.upper[0],
               "neighbour_rebuilds": timing["neighbour_rebuilds"],
               "mean_overlap_over_diameter": timing["mean_overlap_over_diameter"], **bed_info}
@@ -291,6 +306,9 @@ def main(argv=None) -> int:
                          args.lammps_ranks or args.threads, args.keep_lammps_dir)
         result["lammps"] = lmp
         result["ratio_vs_lammps"] = result["particle_steps_per_s"] / lmp["particle_steps_per_s"]
+        if "particle_steps_per_cpu_s" in lmp:
+            result["cpu_ratio_vs_lammps"] = (result["particle_steps_per_cpu_s"]
+                                             / lmp["particle_steps_per_cpu_s"])
     if args.json:
         print(json.dumps(result))
     else:
