@@ -180,9 +180,11 @@ def taichi_runtime():
 def _small_bed_setup(n=250):
     radius = 0.003
     side = 8 * 2 * radius
-    spec = BedSpec(n_particles=n, radius=radius, seed=1, check_every=250)
+    spec = BedSpec(n_particles=n, radius=radius, seed=1, check_every=250, fill_fraction=0.35)
     model = bedmod.plastic_sphere_model((side, side), bedmod.container_height_for(spec, side * side, 0.0))
-    return model, spec
+    # 10x softer than the project's medium, so that a 2.5x larger step is stable: a quick test
+    softer = dataclasses.replace(model.material, youngs_modulus=5e6)
+    return model.replace(material=softer, dt=2.5e-5), spec
 
 
 def test_settle_a_small_bed_then_reuse_it_from_the_cache(taichi_runtime, tmp_path):
@@ -211,7 +213,7 @@ def test_settle_a_small_bed_then_reuse_it_from_the_cache(taichi_runtime, tmp_pat
     assert from_cache and again.key == bed.key
     for name, value in bed.particles.items():
         assert np.array_equal(again.particles[name], value), name
-    stiffer = model.replace(material=dataclasses.replace(model.material, youngs_modulus=1e8))
+    stiffer = model.replace(material=dataclasses.replace(model.material, youngs_modulus=1e7))
     with pytest.raises(BedFileError, match="youngs_modulus"):
         load_bed(BedCache(tmp_path).path(bed.key), model_json=bedmod.settling_model_json(stiffer))
     # the body laws do not change the bed's key
