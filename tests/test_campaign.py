@@ -309,6 +309,9 @@ def test_report_has_every_figure_and_the_table(kinematic_campaign, tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert (out / "report.md").read_text() == report
+    from validation.report import write_report
+    page = write_report(out, sorted((out / "comparison" / "figures").glob("*.png")), "html").read_text()
+    assert page.count("<img ") == len(figures) and "<table" in page
 
 
 def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):

@@ -17,8 +17,10 @@ Layout of a campaign folder (``sandswim campaign run CONFIG --out OUT``; default
 
 Processes: the parent never initialises Taichi (forking after ``ti.init`` hangs); every run goes to a
 *spawned* process (``multiprocessing.get_context("spawn")``, one fresh process per run, so no Taichi fields
-pile up), or with ``executor="dask"`` to the workers of a dask.distributed cluster (started with
-``--nthreads 1``: one run per worker process at a time; a worker keeps its Taichi runtime between runs).
+pile up), or with ``executor="dask"`` to the workers of a dask.distributed cluster, where each task starts
+its own fresh ``python -m validation.campaign`` process for the run (dask workers are daemonic and cannot have
+multiprocessing children); start workers with ``dask worker ADDRESS --nthreads 1`` so that one machine's
+cores are not oversubscribed (each run uses ``run.threads``).
 Locks: a worker takes an exclusive ``flock`` on the run's lock file before it looks at the run, so two
 campaigns sharing an output folder never run or write the same run at once; the second waits, then finds
 the run finished and skips it. A killed campaign loses at most one checkpoint interval of each run
@@ -205,6 +207,35 @@ class LocalExecutor:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+RESULT_MARK = "sandswim-campaign-result: "
+
+
+def _function_name(function) -> str:
+    return function if isinstance(function, str) else f"{function.__module__}:{function.__qualname__}"
+
+
+def in_subprocess(task, config_data: dict, directory: str, function, cache=True) -> dict:
+    """``task`` (execute_run or execute_calibration) in a fresh ``python -m validation.campaign`` process: for
+    dask workers, which are daemonic (no multiprocessing children) and would otherwise keep one Taichi runtime
+    across runs, off the main thread."""
+    import subprocess
+
+    payload = json.dumps({"task": task.__name__, "config": config_data, "dir": str(directory),
+                          "function": _function_name(function),
+                          "cache": cache if isinstance(cache, bool) else str(cache)})
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.run([sys.executable, "-m", "validation.campaign"], input=payload, capture_output=True,
+                          text=True, env=env)
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith(RESULT_MARK):
+            kind, value = json.loads(line[len(RESULT_MARK):])
+            if kind != "ok":
+                raise RuntimeError(value)
+            return value
+    raise RuntimeError(f"its process ended with exit code {proc.returncode} before reporting: "
+                       f"{proc.stderr.strip()[-2000:]}")
+
+
 class DaskExecutor:
     """Runs on a dask.distributed cluster: the scheduler at ``address``, or a LocalCluster of ``workers``
     single-threaded worker processes."""
@@ -223,7 +254,8 @@ class DaskExecutor:
             self.client = Client(self.cluster)
 
     def submit(self, fn, *args):
-        return self.client.submit(fn, *args, pure=False)
+        # one fresh process per task, as locally
+        return self.client.submit(in_subprocess, fn, *args, pure=False)
 
     def as_completed(self, futures):
         from distributed import as_completed
@@ -359,3 +391,14 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
         from .report import report_campaign
         result.update(report_campaign(out))
     return result
+
+
+if __name__ == "__main__":  # one task of ``in_subprocess``: the payload (JSON) on stdin, the result on stdout
+    _job = json.loads(sys.stdin.read())
+    _cache = _job["cache"] if isinstance(_job["cache"], bool) else Path(_job["cache"])
+    _task = {"execute_run": execute_run, "execute_calibration": execute_calibration}[_job["task"]]
+    try:
+        _result = ["ok", _task(_job["config"], _job["dir"], _job["function"], _cache)]
+    except Exception as _err:  # noqa: BLE001 - reported to the parent
+        _result = ["error", f"{type(_err).__name__}: {_err}\n{traceback.format_exc()}"]
+    print(RESULT_MARK + json.dumps(_result, default=str), flush=True)

@@ -202,6 +202,7 @@ def campaign_run_figure(data, digest, out_dir, fmt="png"):
     attrs = data[f"attrs/{base}"]
     phase, cycle = data[f"{base}/dem/phase"], data[f"{base}/dem/cycle"]
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
+    fig.subplots_adjust(wspace=0.38)
     names = ("x (BL)", "y (BL)", r"$\theta$ (rad)")
     for r in range(3):
         ax_xi, ax_d = axes[0, r], axes[1, r]
@@ -271,6 +272,7 @@ def campaign_agreement_figure(data, out_dir, fmt="png"):
     """Every run's DEM displacement per cycle against each prediction, per component (the 1:1 line dashed)."""
     digests = sorted({k.split("/")[1] for k in data if k.startswith("runs/") and k.endswith("/dem/mean")})
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    fig.subplots_adjust(wspace=0.38)
     names = ("x (BL)", "y (BL)", r"$\theta$ (rad)")
     for r, ax in enumerate(axes):
         lo, hi = 0.0, 0.0
