@@ -67,7 +67,7 @@ def main():
 
     from dem.model import Container, ContactLaw, Material, Model
     from dem.state import ParticleArrays, State
-    from dem.step import Engine, compute_forces, kick_drift  # noqa: F401
+    from dem.step import Engine, kick_drift
 
     if args.bed == "cache":
         import dem.bed as bedmod

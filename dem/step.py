@@ -29,7 +29,6 @@ Nothing here does I/O.  ``Engine.health`` detects blow-ups (non-finite values, p
 """
 
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -1,7 +1,6 @@
 """The engine: forces against an independent brute-force NumPy evaluation, bitwise reproducibility (threads,
 restart), neighbour-list overflow growth, body wrench balance, input validation and blow-up detection."""
 
-import json
 import os
 import subprocess
 import sys
