@@ -196,7 +196,7 @@ def test_two_campaigns_on_one_folder_never_run_a_run_twice_or_at_once(tmp_path, 
         t.join()
     statuses = sorted(r["status"] for res in results for r in res["runs"])
     assert statuses == ["finished"] * 2 + ["skipped"] * 2  # each run done once, by one of the two campaigns
-    assert sum(r["waited_for_lock"] for res in results for r in res["runs"]) >= 1
+    # (whether one waited for the other's lock depends on timing: test_the_lock_excludes_another_process checks it)
     for run in c.runs():
         log = calls(run_dir(out, run))
         assert len(log) == 1  # ran exactly once: the other campaign waited for the lock, then skipped it
@@ -324,10 +324,13 @@ def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- end to end
-# Measured here (2 cores shared with other DEM jobs, 2026-12-12) for configs/ci_small.toml's campaign, BL and rad
-# per cycle in the middle-link frame. The test asserts the signs RFT predicts and a +-50 % band around these
-# (the DEM/RFT ratios are reported in summary.csv, not tuned to).
-RECORDED = {"circle": {"dem_x": 0.0574}, "figure8": {"dem_theta": None}}
+# Measured here (2026-12-12, 2 cores shared with three other engineers' DEM jobs) for configs/ci_small.toml's
+# campaign, BL and rad per cycle in the middle-link frame: circle DEM x = 0.0574 (nonlinear RFT of plastic-6mm:
+# 0.0485, DEM/RFT 1.18), figure-eight DEM theta = -0.421 (RFT -0.445, DEM/RFT 0.95). The test asserts the signs
+# RFT predicts and a +-50 % band around these recorded DEM values (the DEM/RFT ratios are reported in summary.csv,
+# not tuned to). Slow: the two runs took 853 s there (bed settled fresh), the whole test with the recomputed
+# figure-eight about 20 minutes; on 2 idle cores expect about a third of that. Run it with --run-slow.
+RECORDED = {"circle": {"dem_x": 0.0574}, "figure8": {"dem_theta": -0.421}}
 BAND = 0.5
 
 
