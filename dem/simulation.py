@@ -106,7 +106,7 @@ class Simulation:
     checkpoint_every: steps between checkpoints (None: only at the end of each ``run``).
     health_every: steps between blow-up checks (>= 1); a check costs one small reduction.
     extra_state: callable returning the caller's dict to store in every checkpoint.
-    step: the step counter to start from (a resumed run).
+    step: the step counter to start from (default: ``state.step`` if the state has one, else 0).
     progress: a :class:`dem.progress.ProgressDisplay` or None; ``"auto"``: one that shows only
         when stdout is a terminal.
     """
@@ -114,7 +114,7 @@ class Simulation:
     def __init__(self, engine, state, *, observers: Sequence[Any] = (),
                  checkpoint_path: str | os.PathLike | None = None,
                  checkpoint_every: int | None = None, health_every: int = 100,
-                 extra_state: Callable[[], Mapping[str, Any]] | None = None, step: int = 0,
+                 extra_state: Callable[[], Mapping[str, Any]] | None = None, step: int | None = None,
                  progress: Any = "auto"):
         if int(health_every) != health_every or health_every < 1:
             raise ValueError(f"health_every = {health_every!r}: allowed an integer >= 1")
@@ -125,6 +125,8 @@ class Simulation:
             raise ValueError("checkpoint_every is set but checkpoint_path is None")
         self.engine = engine
         self.state = state
+        if hasattr(engine, "prepare"):
+            engine.prepare(state)  # bad particles or time step: a clear error now, not mid-run
         self.observers = list(observers)
         for obs in self.observers:
             if not hasattr(obs, "trigger") or not hasattr(obs, "observe"):
@@ -134,6 +136,8 @@ class Simulation:
         self.checkpoint_every = checkpoint_every
         self.health_every = int(health_every)
         self.extra_state = extra_state
+        if step is None:  # the state's own step counter when it has one
+            step = int(getattr(state, "step", 0) or 0)
         self.step = int(step)
         self.last_checkpoint_step: int | None = None
         if progress == "auto":
