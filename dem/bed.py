@@ -34,10 +34,17 @@ Bed file format (HDF5, format ``sandswim-dem-bed``, version 1), SI units:
   of :class:`BedSpec`), ``model`` (canonical JSON of the settling model), one flattened
   attribute per model parameter ``model.<path>`` (e.g. ``model.material.youngs_modulus``),
   ``n_particles``, ``settle_steps``, ``settle_time`` [s], ``kinetic_energy_per_particle`` [J],
-  ``packing_fraction`` [1], ``surface_height`` [m], ``created_utc``, ``conventions``.
+  ``kinetic_energy_threshold`` [J], ``packing_fraction`` [1] (NaN when the bed is too small for
+  the margins), ``surface_height`` [m], ``fill_top`` [m] (top of the loose fill), ``created_utc``,
+  ``conventions``.
 - group ``/particles``: one dataset per :class:`dem.state.ParticleArrays` field, rows ordered by
   ``particle_id`` (0..N-1), each with a ``units`` attribute: ``position`` (N,3) f64 [m],
-  ``velocity`` (N,3) [m/s], ``angular_velocity`` (N,3) [rad/s], ``radius`` (N,) [m], ...
+  ``velocity`` (N,3) f64 [m/s], ``angular_velocity`` (N,3) f64 [rad/s], ``radius`` (N,) f64 [m],
+  ``mass`` (N,) f64 [kg], ``particle_id`` (N,) int32.
+
+Measured (issue 3 benchmark bed, 100 000 spheres of 6 mm +- 2 %, footprint 0.424 m square):
+settled in 42 500 steps (0.425 s simulated), surface at 0.1046 m, packing fraction 0.625; the
+1500-sphere check bed: 0.628.
 
 A file that is not a bed file, has a different format version, missing or mis-shaped datasets,
 non-finite values, particles outside the container, or (when a model is given) was settled
