@@ -268,13 +268,17 @@ class DaskExecutor:
 
 
 def make_executor(executor: str, workers: int, scheduler: str | None = None):
+    check_executor(executor, workers, scheduler)
+    return DaskExecutor(workers, scheduler) if executor == "dask" else LocalExecutor(workers)
+
+
+def check_executor(executor: str, workers: int, scheduler: str | None = None):
     if executor not in EXECUTORS:
         raise ValueError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     if scheduler and executor != "dask":
         raise ValueError("--scheduler needs --executor dask")
-    return DaskExecutor(workers, scheduler) if executor == "dask" else LocalExecutor(workers)
 
 
 # --------------------------------------------------------------------------------------------- progress
@@ -346,20 +350,22 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
     """
     runs = campaign.runs()
     out = Path(out_dir) if out_dir is not None else default_out_dir(campaign)
+    workers = workers or campaign.campaign.workers
+    check_executor(executor, workers, scheduler)
+    if campaign.campaign.law == "calibrate":
+        from .drag import check_drag
+        check_drag(SwimConfig.model_validate(campaign.resolved()))  # a drag that would hit a wall: refused now
     try:
         (out / "runs").mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ValueError(f"--out: cannot create {out}: {err.strerror}") from None
-    workers = workers or campaign.campaign.workers
     pool = make_executor(executor, workers, scheduler)
     outcomes: dict[int, dict] = {}
     law = campaign.campaign.law
     display = CampaignProgress(len(runs), progress, description=f"campaign {campaign.campaign.name}")
     try:
         if law == "calibrate":
-            from .drag import check_drag
             base = SwimConfig.model_validate(campaign.resolved())
-            check_drag(base)  # a drag that would hit a wall is refused before any work
             display.note("calibrating the law (link drag)")
             cal_dir = out / "calibration" / base.digest()
             fut = pool.submit(execute_calibration, base.resolved(), str(cal_dir), calibration_function, cache)
