@@ -183,12 +183,6 @@ def _require(ok: bool, name: str, value: Any, allowed: str) -> None:
 # 1. Fill
 
 
-def sample_radii(spec: BedSpec) -> np.ndarray:
-    """Radii uniform in radius * (1 +- polydispersity), from the spec's seed (first RNG draw)."""
-    rng = np.random.default_rng(spec.seed)
-    return spec.radius * (1.0 + spec.polydispersity * rng.uniform(-1.0, 1.0, spec.n_particles))
-
-
 def fill_box(lower, upper, spec: BedSpec, *, max_rounds: int = 10_000) -> tuple[np.ndarray, np.ndarray]:
     """Random non-overlapping spheres in the box [lower, upper], from the floor up.
 
