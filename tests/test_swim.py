@@ -19,8 +19,10 @@ def runtime():
 
 
 @pytest.fixture(scope="module")
-def bed_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("bed-cache")
+def bed_cache():
+    """The shared bed cache ($SANDSWIM_CACHE or ~/.cache/sandswim): beds are keyed by every parameter that
+    shapes them and written atomically, so reusing the main job's settled bed is exact and saves minutes."""
+    return True
 
 
 def swim(runtime, bed_cache, out, *overrides, stop_after=None):
