@@ -87,6 +87,9 @@ PARTICLE_UNITS = {
     "mass": "kg",
     "density": "kg/m^3",
     "particle_id": "1",
+    "force": "N",
+    "torque": "N m",
+    "position_at_build": "m",
 }
 BED_CONVENTIONS = (
     "SI units; z is up (gravity along -z); rows ordered by particle_id; positions are sphere "
