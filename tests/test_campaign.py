@@ -324,13 +324,13 @@ def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- end to end
-# Measured here (2026-12-12, 2 cores shared with three other engineers' DEM jobs) for configs/ci_small.toml's
-# campaign, BL and rad per cycle in the middle-link frame: circle DEM x = 0.0574 (nonlinear RFT of plastic-6mm:
-# 0.0485, DEM/RFT 1.18), figure-eight DEM theta = -0.421 (RFT -0.445, DEM/RFT 0.95). The test asserts the signs
-# RFT predicts and a +-50 % band around these recorded DEM values (the DEM/RFT ratios are reported in summary.csv,
-# not tuned to). Slow: the two runs took 853 s there (bed settled fresh), the whole test with the recomputed
-# figure-eight about 20 minutes; on 2 idle cores expect about a third of that. Run it with --run-slow.
-RECORDED = {"circle": {"dem_x": 0.0574}, "figure8": {"dem_theta": -0.421}}
+# Measured here (2026-12-12, engine at commit b8107bf, 2 cores shared with three other engineers' DEM jobs) for
+# configs/ci_small.toml's campaign, BL and rad per cycle in the middle-link frame: circle DEM x = 0.0574 (nonlinear
+# RFT of plastic-6mm: 0.0485, DEM/RFT 1.18), figure-eight DEM theta = -0.408 (RFT -0.445, DEM/RFT 0.92). The test
+# asserts the signs RFT predicts and a +-50 % band around these recorded DEM values (the DEM/RFT ratios are
+# reported in summary.csv, not tuned to). Slow: 588 s for the two runs (bed settled fresh) and 781 s in all with
+# the recomputed figure-eight there; on 2 idle cores expect about half. Run it with --run-slow.
+RECORDED = {"circle": {"dem_x": 0.0574}, "figure8": {"dem_theta": -0.408}}
 BAND = 0.5
 
 
