@@ -4,9 +4,11 @@ Two beds:
 - ``small``: configs/ci_small.toml's settled bed (from the bed cache), timed over ``--steps`` steps of the gait;
 - ``paper``: the paper's robot and medium (the default config: 14.7 cm links, 6 mm spheres, E = 5e7 Pa,
   0.5 Hz) in a bed of ``--paper-particles`` spheres (default 5e5, the paper's size). Settling a bed that size
-  takes hours here, so this bed is a jittered simple-cubic lattice at the settled height (no settling): a
-  stand-in with about the same number of particles and contacts per particle, good for timing, not for physics.
-Each is timed after a warm-up (kernel compilation, first neighbour build) over a fraction of a cycle and
+  takes hours here, so this bed is a simple-cubic lattice of equal spheres at the settled height, spaced 0.1 %
+  closer than a diameter (no settling): each sphere touches its 6 lattice neighbours, about as many contacts as
+  a settled bed has (5.8 per sphere measured), so it is a stand-in for timing, not for physics.
+CPU seconds (all threads) are printed beside wall-clock seconds: on a shared machine they are the steadier
+figure. Each is timed after a warm-up (kernel compilation, first neighbour build) over a fraction of a cycle and
 extrapolated to a whole cycle: seconds_per_cycle = seconds_per_step * steps_per_cycle.
 
     python benchmarks/swim_speed.py [--threads 2] [--steps 300] [--paper-particles 500000] [--skip-paper]
@@ -15,6 +17,7 @@ extrapolated to a whole cycle: seconds_per_cycle = seconds_per_step * steps_per_
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -25,21 +28,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def lattice_bed(cfg, n_target):
-    """Jittered simple-cubic lattice filling a bed of the config's aspect to about n_target spheres."""
+    """Simple-cubic lattice of touching spheres filling a bed of the config's aspect to about n_target spheres."""
     d = cfg.particles.diameter
-    spacing = 1.02 * d
+    spacing = 0.999 * d  # every lattice neighbour in contact
     area_ratio = cfg.bed.length / cfg.bed.width
     depth = cfg.bed.depth
     layers = int(depth / spacing)
     per_layer = n_target / layers
     ny = int(math.sqrt(per_layer / area_ratio))
     nx = int(per_layer / ny)
-    rng = np.random.default_rng(0)
     ix, iy, iz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(layers), indexing="ij")
     pos = (np.stack([ix, iy, iz], -1).reshape(-1, 3) + 0.5) * spacing
-    pos += rng.uniform(-0.005, 0.005, pos.shape) * d
     n = len(pos)
-    r = np.full(n, 0.5 * d) * (1 + cfg.bed.polydispersity * rng.uniform(-1, 1, n)) * 0.98
+    r = np.full(n, 0.5 * d)
     mass = cfg.particles.density * 4 / 3 * np.pi * r**3
     particles = {"position": pos, "velocity": np.zeros((n, 3)), "angular_velocity": np.zeros((n, 3)),
                  "radius": r, "mass": mass}
@@ -55,11 +56,13 @@ def time_swim(cfg, bed, steps, warmup):
     engine, state, coupling, info = prepare_fresh(cfg, bed, model, schedule)
     sim = Simulation(engine, state, observers=[coupling], progress=None, health_every=1000)
     sim.run(warmup)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     sim.run(steps)
-    seconds = time.perf_counter() - t
+    seconds, cpu = time.perf_counter() - t, time.process_time() - c
     per_step = seconds / steps
     return {"particles": state.n_particles, "steps_timed": steps, "seconds_per_step": per_step,
+            "cpu_seconds_per_step": cpu / steps, "particle_steps_per_cpu_s": state.n_particles * steps / cpu,
+            "load_average_1min": os.getloadavg()[0],
             "particle_steps_per_s": state.n_particles / per_step, "steps_per_cycle": schedule.steps_per_cycle,
             "dt": schedule.dt, "seconds_per_cycle": per_step * schedule.steps_per_cycle,
             "hours_per_cycle": per_step * schedule.steps_per_cycle / 3600}
@@ -86,7 +89,7 @@ def main():
     if not args.skip_paper:
         paper = load_config(None, parse_overrides(["run.resettle_time=0.0"]))
         particles, bed_dims, surface = lattice_bed(paper, args.paper_particles)
-        paper = load_config(None, {"bed": bed_dims, "run": {"resettle_time": 0.0}})
+        paper = load_config(None, {"bed": dict(bed_dims, polydispersity=0.0), "run": {"resettle_time": 0.0}})
         lattice = SimpleNamespace(particles=particles, info={"surface_height": surface})
         out["paper_lattice"] = time_swim(paper, lattice, max(20, args.steps // 10), args.warmup)
     print(json.dumps(out))
