@@ -10,8 +10,10 @@ File format (HDF5, format ``sandswim-dem-checkpoint``, version 1):
 - root attributes: ``format``, ``format_version``, ``step`` (int64, steps done), ``time`` [s],
   ``model`` (canonical JSON of the model, may be empty), ``created_utc``.
 - group ``/state``: one dataset per entry of ``state.to_numpy()`` (0-d datasets for scalars).
-- group ``/extra``: the caller's ``extra_state``: numpy arrays and lists as datasets, ``int``,
-  ``float``, ``bool`` and ``str`` values as attributes of ``/extra``, nested dicts as subgroups.
+- group ``/extra``: the caller's ``extra_state``: numpy arrays and numeric lists as datasets (read
+  back as numpy arrays), lists of strings as string datasets (read back as lists of str), ``int``,
+  ``float``, ``bool``, ``str`` and ``None`` values as attributes of ``/extra``, nested dicts as
+  subgroups.
 
 Files are written atomically (temporary name + rename): an interrupted write leaves the previous
 checkpoint in place.
@@ -111,10 +113,16 @@ def _write_extra(group: h5py.Group, extra: Mapping[str, Any], where: str) -> Non
             group.attrs[name] = np.float64(value)
         elif isinstance(value, str):
             group.attrs[name] = value
+        elif value is None:
+            group.attrs[name] = h5py.Empty("f8")  # read back as None
         elif isinstance(value, (np.ndarray, list, tuple)):
             array = np.asarray(value)
+            if array.dtype.kind == "U":  # strings: variable-length UTF-8, read back as a list of str
+                ds = group.create_dataset(name, data=array.astype(object), dtype=h5py.string_dtype())
+                ds.attrs["__str_list__"] = True
+                continue
             if array.dtype == object:
-                raise ValueError(f"{where}[{name!r}]: arrays must have a numeric dtype")
+                raise ValueError(f"{where}[{name!r}]: arrays must be numeric or all strings")
             group.create_dataset(name, data=array)
         else:
             raise ValueError(f"{where}[{name!r}]: unsupported type {type(value).__name__}; use "
@@ -124,7 +132,9 @@ def _write_extra(group: h5py.Group, extra: Mapping[str, Any], where: str) -> Non
 def _read_extra(group: h5py.Group) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, value in group.attrs.items():
-        if isinstance(value, bytes):
+        if isinstance(value, h5py.Empty):
+            value = None
+        elif isinstance(value, bytes):
             value = value.decode("utf-8")
         elif isinstance(value, np.bool_):
             value = bool(value)
@@ -134,7 +144,13 @@ def _read_extra(group: h5py.Group) -> dict[str, Any]:
             value = float(value)
         out[name] = value
     for name, item in group.items():
-        out[name] = _read_extra(item) if isinstance(item, h5py.Group) else item[()]
+        if isinstance(item, h5py.Group):
+            out[name] = _read_extra(item)
+        elif item.attrs.get("__str_list__", False):
+            out[name] = [v.decode("utf-8") if isinstance(v, bytes) else str(v)
+                         for v in np.atleast_1d(item[()]).tolist()]
+        else:
+            out[name] = item[()]
     return out
 
 

@@ -81,7 +81,8 @@ def test_unwritable_checkpoint_directory_fails_before_running(tmp_path):
 
 def test_checkpoint_extra_state_round_trip_and_errors(tmp_path):
     extra = {"a": 1, "b": 2.5, "flag": True, "name": "gait", "arr": np.eye(3),
-             "robot": {"momentum": np.array([1.0, 2.0, 3.0]), "phase": 0.5}}
+             "robot": {"momentum": np.array([1.0, 2.0, 3.0]), "phase": 0.5},
+             "names": ["back", "middle", "front"], "nothing": None, "pose": (1.0, 2.0)}
     path = write_checkpoint(tmp_path / "x.h5", {"p": np.arange(4.0), "s": np.int64(3)}, step=7,
                             time=0.07, model_json="{}", extra_state=extra)
     cp = read_checkpoint(path)
@@ -89,6 +90,8 @@ def test_checkpoint_extra_state_round_trip_and_errors(tmp_path):
     assert cp.extra_state["a"] == 1 and cp.extra_state["b"] == 2.5 and cp.extra_state["flag"] is True
     assert cp.extra_state["name"] == "gait" and cp.extra_state["robot"]["phase"] == 0.5
     np.testing.assert_array_equal(cp.extra_state["robot"]["momentum"], [1.0, 2.0, 3.0])
+    assert cp.extra_state["names"] == ["back", "middle", "front"] and cp.extra_state["nothing"] is None
+    np.testing.assert_array_equal(cp.extra_state["pose"], [1.0, 2.0])
     with pytest.raises(CheckpointError, match="other model"):
         read_checkpoint(path, model_json='{"x":1}')
     with pytest.raises(ValueError, match="unsupported type"):
