@@ -328,19 +328,18 @@ def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):
 # configs/ci_small.toml's campaign, BL and rad per cycle in the middle-link frame: circle DEM x = 0.0574 (nonlinear
 # RFT of plastic-6mm: 0.0485, DEM/RFT 1.18), figure-eight DEM theta = -0.408 (RFT -0.445, DEM/RFT 0.92). The test
 # asserts the signs RFT predicts and a +-50 % band around these recorded DEM values (the DEM/RFT ratios are
-# reported in summary.csv, not tuned to). Slow: 588 s for the two runs (bed settled fresh) and 781 s in all with
-# the recomputed figure-eight there; on 2 idle cores expect about half. Run it with --run-slow.
+# reported in summary.csv, not tuned to). 588 s for the two runs (bed settled fresh) and 781 s in all with the
+# recomputed figure-eight on the busy machine; on 2 idle cores about half. It runs in CI (issue 5) and reuses the
+# shared bed cache (content-keyed), which the README's main job has already filled with this bed.
 RECORDED = {"circle": {"dem_x": 0.0574}, "figure8": {"dem_theta": -0.408}}
 BAND = 0.5
 
 
-@pytest.mark.slow
 def test_ci_small_campaign_end_to_end(tmp_path):
     t0 = time.perf_counter()
     c = load_campaign(CI_SMALL)
     out = tmp_path / "ci_small"
-    cache = Path(os.environ["SANDSWIM_TEST_BED_CACHE"]) if "SANDSWIM_TEST_BED_CACHE" in os.environ else \
-        tmp_path / "beds"
+    cache = True  # the shared bed cache ($SANDSWIM_CACHE or ~/.cache/sandswim)
     first = run_campaign(c, out, cache=cache, progress=False, source=str(CI_SMALL))
     print(f"\nci_small campaign: {time.perf_counter() - t0:.0f} s for {len(c.runs())} runs")
     assert first["failed"] == []

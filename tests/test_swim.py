@@ -55,19 +55,8 @@ def test_swim_outputs_are_complete_and_documented(circle_runs, tmp_path_factory)
     assert summary["cycles"] == 1 and len(summary["per_cycle"]) == 1
 
 
-def test_figure_eight_turns_with_the_sign_rft_predicts(runtime, bed_cache, tmp_path):
-    from rft_model.laws import preset
-    from rft_model.predict import Predictor
-    from swimmer.gaits import FigureEight
-
-    amplitude = 0.9
-    rft = Predictor(preset("plastic-6mm"), "middle", grid=(-2.5, 2.5, 21), directions=12).predict(
-        FigureEight(amplitude), 200)
-    run = swim(runtime, bed_cache, tmp_path / "f8", "gait.name='figure8'", f"gait.amplitude={amplitude}",
-               "gait.ramp_cycles=0.1")
-    turn = run["displacement_per_cycle"][2]
-    assert np.sign(turn) == np.sign(rft.rft[2]) and abs(turn) > 0.02
-    assert abs(turn) > 3 * np.hypot(*run["displacement_per_cycle"][:2])  # mostly turning in place
+# The figure-eight's turn against the sign nonlinear RFT predicts is checked on this same bed by
+# tests/test_campaign.py::test_ci_small_campaign_end_to_end (the ci_small campaign's figure-eight group).
 
 
 def test_resumed_swim_equals_unbroken(runtime, bed_cache, tmp_path):

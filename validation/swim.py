@@ -287,9 +287,10 @@ def analyse(cfg, schedule, coupling, setup_info, frames) -> dict:
         moved = np.array([displacement_in_frame(d, beta0) for d in per_cycle])
         result[f"displacement_per_cycle_{frame_name}"] = moved.mean(0).tolist()
         result[f"per_cycle_{frame_name}"] = moved.tolist()
-    # Inertial number I = U / sqrt(P / rho_p) with U the fastest link-tip speed and P the lithostatic pressure
+    # Inertial number I = gamma_dot d / sqrt(P / rho_p) with gamma_dot = U / d (an upper estimate), i.e.
+    # I = U / sqrt(P / rho_p): U the fastest link-tip speed of the gait (after the ramp), P the lithostatic pressure
     # at the robot's mid-depth (solid fraction 0.6).
-    alpha_dot = record["alpha_dot"]
+    alpha_dot = record["alpha_dot"][np.asarray(record["step"]) >= schedule.ramp_steps]  # the gait, not the ramp
     tip_speed = float(np.max(np.abs(alpha_dot)) * cfg.robot.link_length) if len(alpha_dot) else 0.0
     depth = cfg.robot.burial_depth + 0.5 * cfg.robot.link_height
     pressure = 0.6 * cfg.particles.density * 9.81 * depth
