@@ -32,6 +32,13 @@ where we (and REFERENCE.md) use E / (1 - nu^2); the wall is therefore given E_wa
 that both codes have the same wall stiffness. The timed figure is LAMMPS's own "Loop time" of the
 timed run.
 
+Measured 2026-12-12 on the 2-core development machine, 100 000-sphere settled bed (packing 0.625,
+surface 0.1046 m, footprint 0.424 m), 1000 steps, while other sessions' processes loaded the machine
+(1-min load 2.4-3.8, i.e. our 2 threads got about one core: compare the per-CPU-second figures):
+ours 1 thread 3.19e6 particle-steps/s (3.25e6 per CPU s), LAMMPS 1 rank 2.26e6 (3.24e6 per CPU s);
+ours 2 threads 3.82e6 (3.85e6 per CPU s), LAMMPS 2 ranks 2.91e6 (2.58e6 per CPU s). Marginal memory
+about 500 B/particle (RSS), 417 B/particle by field count.
+
 ``--unsettled`` times the raw random fill instead of a settled bed (smoke tests only: a falling
 fill has fewer contacts than a bed, so its numbers are not comparable).
 """
