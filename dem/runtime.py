@@ -11,7 +11,9 @@ Positions are f64 (``default_fp=ti.f64``).  ``fast_math`` is off so that results
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 
 _SETTINGS: dict | None = None
 
@@ -47,7 +49,8 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
                   debug=bool(debug), offline_cache=True, log_level=ti.WARN, random_seed=0)
     if threads is not None:
         kwargs["cpu_max_num_threads"] = int(threads)
-    ti.init(**kwargs)
+    with contextlib.redirect_stdout(sys.stderr):  # Taichi announces its arch on stdout; keep stdout for results
+        ti.init(**kwargs)
     actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     _SETTINGS = dict(wanted, actual_arch=actual, pid=os.getpid())
     return dict(_SETTINGS)

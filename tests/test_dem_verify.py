@@ -80,3 +80,17 @@ def test_run_checks_only_selects(taichi_runtime):
 def test_packing_fraction(taichi_runtime):
     from dem.verify import check_packing
     _assert_all_pass(check_packing())
+
+
+def test_cli_verify_prints_only_json_lines_and_exits_zero():
+    """`sandswim verify --json`: one JSON object per check on stdout (Taichi's banners go elsewhere)."""
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "validation.cli", "verify", "--json", "--only", "hertz_pw"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [json.loads(line) for line in r.stdout.splitlines()]
+    assert len(rows) >= 3 and all(row["passed"] for row in rows)
+    assert {"name", "measured", "expected", "tolerance", "passed"} <= set(rows[0])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -295,6 +296,8 @@ def build_parser():
 
 
 def main(argv=None):
+    # Taichi prints a banner on stdout at import; stdout carries this command's results (JSON lines).
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
