@@ -29,7 +29,9 @@ this schema; it is defined once, here.
 [drag]       speeds [m/s], angles_deg, travel [m] (distance dragged per angle), lengths_in_links (link lengths to
              drag, to separate per-length and end-face forces), steady_start (fraction of the travel after which
              the forces count as steady and are averaged, default 1/3), error_blocks (the steady window is cut
-             into this many equal blocks; standard error = std of the block means / sqrt(blocks), default 8)
+             into this many equal blocks; standard error = std of the block means / sqrt(blocks), default 8),
+             return_pass (true: after each first pass drag the link straight back through its own wake and
+             report that pass's steady force beside the first's; default false)
 """
 
 from __future__ import annotations
@@ -166,6 +168,7 @@ class DragConfig(_Section):
     lengths_in_links: tuple[float, ...] = (1.0,)
     steady_start: float = Field(1.0 / 3.0, ge=0, lt=1, description="fraction of travel before averaging")
     error_blocks: int = Field(8, ge=2, description="blocks of the steady window for standard errors")
+    return_pass: bool = Field(False, strict=True, description="drag back along -U through the wake after each pass")
 
     @model_validator(mode="after")
     def _ranges(self):
@@ -303,8 +306,12 @@ class SwimConfig(_Section):
         """The drag calibration's digest (names its folder and its parts): what changes ``run_drag``'s result,
         i.e. the bed, particles, contact laws, robot link geometry, burial and friction, the [drag] table,
         run.dt, run.resettle_time, run.arch and the engine version; not [gait], [rft], the robot's mass or
-        vertical freedom (the dragged link is kinematic), run.threads / output_every / checkpoint_every."""
-        return _digest(self.resolved(), NOT_IN_DRAG_DIGEST)
+        vertical freedom (the dragged link is kinematic), run.threads / output_every / checkpoint_every.
+        drag.return_pass is in only when true: off, the digest is that of a config before the key existed."""
+        resolved = self.resolved()
+        if not self.drag.return_pass:
+            del resolved["drag"]["return_pass"]
+        return _digest(resolved, NOT_IN_DRAG_DIGEST)
 
 
 #: config keys a run digest leaves out: section -> None (the whole table) or the keys of the section
