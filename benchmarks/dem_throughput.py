@@ -50,6 +50,15 @@ it); after it, at load 3.4-3.7: ratio 0.91 (20k, 1), 1.03 (100k, 1), 1.39 (20k, 
 (RSS, 20k vs 10k), 408 B/particle by field count (915 by field count with the pair list of 0677ae5). Where the time goes: ``benchmarks/dem_step_speed.py``
 (passes) and ``benchmarks/pair_designs.py`` (pair-once designs, floors); the README's benchmark section.
 
+Large beds (``--tile K``): settling 4e5 spheres would take about 2 hours here, so the N-sphere bed is built from
+K x K copies of the settled N / K^2 bed side by side (``tile_bed``; the footprint grows as sqrt(N), so they fill
+the box exactly) and timed without further settling; contacts per particle are printed to compare. Measured
+2026-12-15 10:41-10:44 UTC, quiet (1-min load 0.7 / 1.1), engine e915e18, 400k = 2 x 2 tiles of the cached 100k
+bed, 500 steps, one run each: 1 thread ours 3.92 M particle-steps/s vs LAMMPS 4.00, ratio 0.98 (CPU 0.98);
+2 threads / ranks 7.07 vs 7.83, ratio 0.90 (CPU 0.99); 5.39 contacts and 8.97 list entries per particle
+(100k: 8.95). Per particle-step our cost is flat: 3.80 (20k), 4.60 (100k), 3.92 (400k) M per second at
+1 thread (the 20k and 100k figures are from the README's quiet run of the same engine, 10:10 UTC).
+
 ``--unsettled`` times the raw random fill instead of a settled bed (smoke tests only: a falling
 fill has fewer contacts than a bed, so its numbers are not comparable).
 """
@@ -112,6 +121,8 @@ def parse_args(argv=None):
     p.add_argument("--lammps-ranks", type=int, default=None, help="LAMMPS MPI ranks (default --threads)")
     p.add_argument("--no-memory", action="store_true", help="skip the two-process memory measurement")
     p.add_argument("--unsettled", action="store_true", help="time the raw fill (smoke tests only)")
+    p.add_argument("--tile", type=int, default=1,
+                   help="build the bed from K x K copies of the settled N/K^2 bed (large beds; default 1)")
     p.add_argument("--keep-lammps-dir", default=None, help="write the LAMMPS files here and keep them")
     p.add_argument("--memory-probe", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -121,6 +132,10 @@ def parse_args(argv=None):
         p.error(f"--threads = {args.threads}: allowed >= 1")
     if args.steps < 1 or args.warmup < 0:
         p.error("--steps must be >= 1 and --warmup >= 0")
+    if args.tile < 1 or args.particles % (args.tile * args.tile):
+        p.error(f"--tile = {args.tile}: allowed >= 1 with --particles divisible by tile^2")
+    if args.tile > 1 and args.unsettled:
+        p.error("--tile needs a settled bed: drop --unsettled")
     if args.vs_lammps and shutil.which("lmp") is None:
         p.error("--vs-lammps needs the LAMMPS binary 'lmp' on PATH (Debian: apt-get install lammps)")
     if args.cache_dir is not None:
@@ -145,6 +160,27 @@ def get_bed(args, model, spec):
                            "bed_seconds": time.perf_counter() - t0,
                            "packing_fraction": bed.info.get("packing_fraction"),
                            "settle_steps": bed.info.get("settle_steps")}
+
+
+def tile_bed(tile_particles: dict, tile_model, k: int) -> dict:
+    """k x k copies of a settled bed side by side: the bed of ``benchmark_bed(k*k*n)`` without settling it.
+
+    The footprint side of the benchmark bed grows as sqrt(N) (``dem.bed.footprint_for``), so k^2 tiles of a
+    settled N/k^2 bed fill the N bed's box exactly. A copy touches its neighbour where the tile had a side wall
+    (a wall-packed seam: overlaps there are the wall's, a little larger than the bulk's); contacts per particle
+    and the overlap are printed with the timing, to compare with the untiled beds.
+    """
+    side = tile_model.container.upper[0] - tile_model.container.lower[0]
+    copies = []
+    for ix in range(k):
+        for iy in range(k):
+            shifted = {key: np.array(v, copy=True) for key, v in tile_particles.items()}
+            shifted["position"][:, 0] += ix * side
+            shifted["position"][:, 1] += iy * side
+            copies.append(shifted)
+    out = {key: np.ascontiguousarray(np.concatenate([c[key] for c in copies])) for key in tile_particles}
+    out["particle_id"] = np.arange(len(out["position"]), dtype=np.int32)
+    return out
 
 
 def subset_lowest(particles: dict, n: int) -> dict:
@@ -177,6 +213,7 @@ def time_engine(model, particles, warmup: int, steps: int) -> dict:
             "field_bytes_per_particle": diagnostics.memory_bytes_per_particle(engine, state),
             "neighbour_rebuilds": engine.rebuilds - rebuilds0,
             "mean_list_entries": float(engine.grid.neighbour_count.to_numpy()[:n].mean()),
+            "contacts_per_particle": 2.0 * overlap["contacts"] / n,  # pairs and walls, each pair once
             "mean_overlap_over_diameter": overlap["mean_overlap_over_diameter"]}
 
 
@@ -315,7 +352,17 @@ def main(argv=None) -> int:
     from dem import runtime
     runtime.init(args.arch, threads=args.threads)
     model, spec = benchmark_bed(args.particles, args.seed)
-    particles, bed_info = get_bed(args, model, spec)
+    if args.tile > 1:
+        tile_model, tile_spec = benchmark_bed(args.particles // args.tile**2, args.seed)
+        tile_side = tile_model.container.upper[0] - tile_model.container.lower[0]
+        if abs(args.tile * tile_side - (model.container.upper[0] - model.container.lower[0])) > 1e-9:
+            raise SystemExit(f"--tile {args.tile}: the {args.particles // args.tile**2}-sphere bed is at the "
+                             "tiny-bed minimum footprint; tiles would not fill the box (use more particles)")
+        tile_particles, bed_info = get_bed(args, tile_model, tile_spec)
+        particles = tile_bed(tile_particles, tile_model, args.tile)
+        bed_info = {**bed_info, "tiled_from": args.particles // args.tile**2, "tile": args.tile}
+    else:
+        particles, bed_info = get_bed(args, model, spec)
     timing = time_engine(model, particles, args.warmup, args.steps)
     result = {"particles": args.particles, "threads": args.threads,
               "particle_steps_per_s": timing["particle_steps_per_s"],
@@ -328,7 +375,8 @@ def main(argv=None) -> int:
               "arch": args.arch, "dt": DT, "footprint_m": model.container.upper[0],
               "neighbour_rebuilds": timing["neighbour_rebuilds"],
               "mean_list_entries": timing["mean_list_entries"],
-              "mean_overlap_over_diameter": timing["mean_overlap_over_diameter"], **bed_info}
+              "mean_overlap_over_diameter": timing["mean_overlap_over_diameter"],
+              "contacts_per_particle": timing["contacts_per_particle"], **bed_info}
     if not args.no_memory:
         result.update(measure_memory(args))
     if args.vs_lammps:

@@ -84,3 +84,34 @@ def test_benchmark_on_a_settled_bed(tmp_path):
     again = run_script("--particles", "500", "--threads", "1", "--steps", "50", "--json", "--no-memory",
                        "--cache-dir", str(tmp_path))
     assert again["from_cache"] and again["bed_key"] == result["bed_key"]
+
+
+def test_tiled_bed_fills_the_larger_benchmark_box():
+    """k x k copies of the N/k^2 bed lie inside benchmark_bed(N)'s box, touch across the seams, keep every sphere."""
+    sys.path.insert(0, str(SCRIPT.parent))
+    import dem_throughput as bt
+    from dem.bed import fill_particles
+
+    small_model, spec = bt.benchmark_bed(1000)   # large enough that the footprint is not the tiny-bed minimum
+    big_model, _ = bt.benchmark_bed(4000)
+    particles, _ = fill_particles(small_model, spec)
+    tiled = bt.tile_bed(particles, small_model, 2)
+    assert len(tiled["position"]) == 4000
+    np.testing.assert_array_equal(tiled["particle_id"], np.arange(4000))
+    c = big_model.container
+    lower, upper = np.asarray(c.lower), np.asarray(c.upper)
+    lo, hi = tiled["position"] - tiled["radius"][:, None], tiled["position"] + tiled["radius"][:, None]
+    assert np.all(lo[:, :2] >= lower[:2] - 1e-12) and np.all(hi[:, :2] <= upper[:2] + 1e-12)
+    # the footprint side grows as sqrt(N), so the four tiles cover the box exactly, one per quadrant
+    mid = 0.5 * (lower[:2] + upper[:2])
+    quadrant = (tiled["position"][:, 0] > mid[0]).astype(int) * 2 + (tiled["position"][:, 1] > mid[1])
+    np.testing.assert_array_equal(np.bincount(quadrant), [1000] * 4)
+    side = np.asarray(small_model.container.upper) - np.asarray(small_model.container.lower)
+    np.testing.assert_allclose(upper[:2] - lower[:2], 2 * side[:2], rtol=1e-12)
+    np.testing.assert_allclose(tiled["position"][3000:] - tiled["position"][:1000],
+                               np.tile([side[0], side[1], 0.0], (1000, 1)), rtol=0, atol=1e-15)
+    for key in ("radius", "mass", "velocity"):
+        np.testing.assert_array_equal(tiled[key][2000:3000], particles[key])
+    out = subprocess.run([sys.executable, str(SCRIPT), "--particles", "1000", "--tile", "3"],
+                         capture_output=True, text=True)
+    assert out.returncode != 0 and "--tile" in out.stderr
