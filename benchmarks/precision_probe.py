@@ -9,7 +9,8 @@ the relative vector d = x_i - x_j taken in f64 in both, and everything after it 
 relative velocity, the Hertz stiffness, Tsuji damping, the Coulomb cap, the torques - in
 
   f64   the engine's precision;
-  f32   single precision (d, v, w, r, m cast to f32 once per pair; results cast back to f64 for storage).
+  f32   single precision (d, v, w, r, m cast to f32 once per pair; results cast back to f64 for storage);
+  f32_stored  the same with v, w, r, m read from f32 copies (what a precision mode would keep: half the loads).
 
 The law is written here once for both (``pair_kernel(dtype)``): Hertz normal force k_n delta with
 k_n = 4/3 E* sqrt(R* delta), damping -2 sqrt(5/6) beta sqrt(S_n m*) v_n with S_n = 2 E* sqrt(R* delta)
@@ -98,14 +99,16 @@ R, M = nd(host["radius"]), nd(host["mass"])
 PI, PJ = nd(pairs[:, 0].copy(), ti.i32), nd(pairs[:, 1].copy(), ti.i32)
 
 
-def pair_kernel(dtype):
-    """The pair pass with the contact arithmetic in ``dtype`` (module docstring)."""
+def pair_kernel(dtype, stored=ti.f64):
+    """The pair pass with the contact arithmetic in ``dtype``, velocities, radii, masses read as ``stored``."""
     v3 = ti.types.vector(3, dtype)
+    s3 = ti.types.vector(3, stored)
     e_star_, beta_, mu_, x_gt_, damp_ = (float(c) for c in (E_STAR, BETA, MU, X_GT, -2.0 * np.sqrt(5.0 / 6.0)))
 
     @ti.kernel
-    def run(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtype=vec3, ndim=1),
-            w: ti.types.ndarray(dtype=vec3, ndim=1), r: ti.types.ndarray(ndim=1), mass: ti.types.ndarray(ndim=1),
+    def run(x: ti.types.ndarray(dtype=vec3, ndim=1), v: ti.types.ndarray(dtype=s3, ndim=1),
+            w: ti.types.ndarray(dtype=s3, ndim=1), r: ti.types.ndarray(dtype=stored, ndim=1),
+            mass: ti.types.ndarray(dtype=stored, ndim=1),
             pi: ti.types.ndarray(dtype=ti.i32, ndim=1), pj: ti.types.ndarray(dtype=ti.i32, ndim=1),
             f: ti.types.ndarray(dtype=vec3, ndim=1), ti_: ti.types.ndarray(dtype=vec3, ndim=1),
             tj: ti.types.ndarray(dtype=vec3, ndim=1), n_pairs: ti.i32):
@@ -150,17 +153,28 @@ def pair_kernel(dtype):
     return run
 
 
-kernels = {"f64": pair_kernel(ti.f64), "f32": pair_kernel(ti.f32)}
+kernels = {"f64": pair_kernel(ti.f64), "f32": pair_kernel(ti.f32), "f32_stored": pair_kernel(ti.f32, ti.f32)}
+v32 = ti.types.vector(3, ti.f32)
+
+
+def nd32(a, vec=False):
+    x = ti.ndarray(v32 if vec else ti.f32, shape=a.shape[0] if vec else a.shape)
+    x.from_numpy(a.astype(np.float32))
+    return x
+
+
+inputs = {"f64": (X, V, W, R, M), "f32": (X, V, W, R, M),
+          "f32_stored": (X, nd32(vel, True), nd32(omg, True), nd32(host["radius"]), nd32(host["mass"]))}
 outputs = {name: [ti.ndarray(vec3, shape=n_pairs) for _ in range(3)] for name in kernels}
 
 
 def one_round(name):
     kern, out = kernels[name], outputs[name]
-    kern(X, V, W, R, M, PI, PJ, *out, n_pairs)       # untimed: compilation on the first round
+    kern(*inputs[name], PI, PJ, *out, n_pairs)       # untimed: compilation on the first round
     ti.sync()
     c0 = time.process_time()
     for _ in range(args.reps):
-        kern(X, V, W, R, M, PI, PJ, *out, n_pairs)
+        kern(*inputs[name], PI, PJ, *out, n_pairs)
     ti.sync()
     return (time.process_time() - c0) / args.reps * 1e3
 
@@ -175,5 +189,6 @@ medians = {name: float(np.median(t)) for name, t in times.items()}
 print(json.dumps({"particles": n, "pairs": n_pairs, "threads": args.threads, "reps": args.reps,
                   "cpu_ms_per_pass": times, "median_cpu_ms": medians,
                   "f32_over_f64": medians["f32"] / medians["f64"],
+                  "f32_stored_over_f64": medians["f32_stored"] / medians["f64"],
                   "max_force_difference_over_max_force": float(np.max(np.abs(f32_force - f64_force))) / scale,
                   "load_average_1min": os.getloadavg()[0]}))
