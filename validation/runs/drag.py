@@ -52,6 +52,22 @@ data end_face_data_*; every series/ group also face_force and face_force_link (c
 ``faces``: the split per angle (total, long faces, end faces, end share), the end-face stresses, the three laws
 (side, end face, whole link) and the cross-check.
 
+Return pass (issue 11 item 6, ``drag.return_pass = true``; off by default, then nothing below happens and every
+output is as without the key): right after the first pass of each (length, speed, psi), with no restore, the link
+is dragged straight back along -U over the same travel from where the first pass ended, through the bed that pass
+sheared. Its steady force is measured the same way (window after steady_start x travel of the return, block
+errors) in the convention "positive when opposing the return motion" ((F.x, F.y, F.z): ``motion_components``),
+so the two passes compare directly: return / first per component and of the horizontal magnitude |(F_par,
+F_perp)| (``wake_analysis``), and with faces the long-face / end-face split of both (on the return the end faces
+swap roles). This sizes the swimmer's "moving through its own wake" against drags in undisturbed beds. The law
+fit, the face laws and every first-pass number stay the first pass's (bitwise the same as with the key off);
+drag.return_pass is in the drag digest only when true. drag.h5 group ``wake/`` (``WAKE_CONVENTIONS``): F_par,
+F_perp, F_lift (K, S, A) [N] of the return and se_*, drift_*, first_* (the first pass's, for the ratio),
+ratio_*, se_ratio_*, ratio_horizontal [1], with faces long_first, end_first, long_return, end_return (K, S, A,
+3) [N] and end_share_first / end_share_return (K, S, A, 2) [1]; series/ groups also return_time, return_travelled,
+return_force. drag_summary.json ``wake``: those per (length, speed, psi) under ``cases`` and the range of the
+horizontal ratio; ``drag_wake.png`` (``wake_figure``).
+
 Inertial number (reported per speed): I = gamma_dot d / sqrt(P / rho) with gamma_dot = U / d (the brief's
 estimate; then I = U / sqrt(P / rho), independent of d), P = phi rho g z the lithostatic pressure at the depth z
 of the link's centre below the free surface (z = burial_depth + link_height / 2), phi the bed's measured packing
@@ -203,16 +219,18 @@ def steady_drift(travelled: np.ndarray, force: np.ndarray, travel: float, steady
 
 # ------------------------------------------------------------------------------------------------ the drive
 def drag_once(engine, state, start, psi: float, speed: float, travel: float, progress=None, done_steps=0,
-              face_reader=None):
-    """Drag the single body of ``state`` from ``start`` at angle psi and constant ``speed`` for ``travel`` m.
+              face_reader=None, reverse: bool = False):
+    """Drag the single body of ``state`` from ``start`` at angle psi and constant ``speed`` for ``travel`` m
+    (``reverse``: along -U (cos psi, sin psi, 0) instead, the return pass).
 
     Returns per-step arrays: time [s] since the start, travelled [m], force (n, 3) [N] and torque (n, 3) [N m]
     of the particles on the body (world frame), and with ``face_reader`` (``faces.face_force_reader``) the force
     on each face, face_force (n, 6, 3) [N, world]. Kinematic: the pose at t + dt and the velocity are set before
-    every step (``dem.step`` order), so the body follows x(t) = start + U e t exactly."""
+    every step (``dem.step`` order), so the body follows x(t) = start + U e t exactly; ``end`` is the last pose
+    set (where the body stands after the drag)."""
     dt = engine.dt
     n_steps = max(int(round(travel / (speed * dt))), 1)
-    e = drag_direction(psi)
+    e = -drag_direction(psi) if reverse else drag_direction(psi)
     velocity = (speed * e)[None, :]
     rotation = np.eye(3)[None]
     forces = np.zeros((n_steps, 3))
@@ -233,7 +251,8 @@ def drag_once(engine, state, start, psi: float, speed: float, travel: float, pro
         if progress is not None and (k + 1) % 200 == 0:
             progress.update(done_steps + k + 1)
     time_s = dt * np.arange(1, n_steps + 1)
-    out = {"time": time_s, "travelled": speed * time_s, "force": forces, "torque": torques}
+    out = {"time": time_s, "travelled": speed * time_s, "force": forces, "torque": torques,
+           "end": start + speed * n_steps * dt * e}
     if face_forces is not None:
         out["face_force"] = face_forces
     return out
@@ -254,6 +273,36 @@ def rest_face_forces(engine, state, centre, face_reader, steps: int = None):
     n = steps // blocks * blocks
     block_means = samples[steps - n:].reshape(blocks, n // blocks, 18).mean(axis=1)
     return samples.mean(axis=0).reshape(6, 3), (block_means.std(axis=0, ddof=1) / math.sqrt(blocks)).reshape(6, 3)
+
+
+def motion_components(force, reverse: bool = False) -> np.ndarray:
+    """(F_par, F_perp, F_lift) of world-frame forces (..., 3), positive when they oppose the motion: the first
+    pass moves along +U (v.t, v.n >= 0), so (-F.x, -F.y, F.z); the return pass along -U, so (F.x, F.y, F.z)."""
+    force = np.asarray(force, float)
+    s = 1.0 if reverse else -1.0
+    return np.stack([s * force[..., 0], s * force[..., 1], force[..., 2]], axis=-1)
+
+
+def return_record(back: dict, d) -> dict:
+    """The part-file entries of a return pass (``drag_once(..., reverse=True)``'s arrays ``back``, config [drag]
+    ``d``): steady means, block errors and drift of (F_par, F_perp, F_lift) opposing the return motion
+    (``motion_components(reverse=True)``), over the same window as the first pass's (after d.steady_start x travel
+    of the return); with faces the six faces' and the long / end groups' world-frame means; the series."""
+    comp = motion_components(back["force"], reverse=True)
+    m, s = steady_mean(comp, back["travelled"], d.travel, d.steady_start, d.error_blocks)
+    # steady_drift takes world forces in the first pass's sign: (-F.x, -F.y, F.z) of these is the return's comp
+    drift = steady_drift(back["travelled"], back["force"] * np.array([-1.0, -1.0, 1.0]), d.travel, d.steady_start)
+    rec = {"ret_mean": m, "ret_se": s, "ret_drift": drift, "ret_time": _chunk_means(back["time"], SERIES_POINTS),
+           "ret_travelled": _chunk_means(back["travelled"], SERIES_POINTS),
+           "ret_force": _chunk_means(back["force"], SERIES_POINTS)}
+    if "face_force" in back:
+        ff = back["face_force"]
+        groups = np.stack([ff[:, list(LONG_FACES)].sum(axis=1), ff[:, list(END_FACES)].sum(axis=1)], axis=1)
+        fmean, fse = steady_mean(np.concatenate([ff.reshape(-1, 18), groups.reshape(-1, 6)], axis=1),
+                                 back["travelled"], d.travel, d.steady_start, d.error_blocks)
+        rec.update(ret_face_mean=fmean[:18].reshape(6, 3), ret_face_se=fse[:18].reshape(6, 3),
+                   ret_group_mean=fmean[18:].reshape(2, 3), ret_group_se=fse[18:].reshape(2, 3))
+    return rec
 
 
 def _chunk_means(x: np.ndarray, points: int) -> np.ndarray:
@@ -297,7 +346,11 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
     se = {c: np.zeros(shape) for c in ("F_par", "F_perp", "F_lift")}
     drift = {c: np.zeros(shape) for c in ("F_par", "F_perp", "F_lift")}
     series, overlaps, setup_info = {}, {}, []
+    wake = {k: np.zeros(shape + (3,)) for k in ("mean", "se", "drift")} if d.return_pass else None
     with_faces = faces_supported()
+    if wake is not None and with_faces:
+        wake.update(face_mean=np.zeros(shape + (6, 3)), face_se=np.zeros(shape + (6, 3)),
+                    group_mean=np.zeros(shape + (2, 3)), group_se=np.zeros(shape + (2, 3)))
     face_shape = shape + (6, 3)
     fm = {"mean": np.zeros(face_shape), "se": np.zeros(face_shape), "group_mean": np.zeros(shape + (2, 3)),
           "group_se": np.zeros(shape + (2, 3)), "rest": np.zeros((factors.size, 6, 3)),
@@ -307,10 +360,10 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
     def part_done(path):
         if not path.exists():
             return False
-        if not with_faces:
+        if not with_faces and not d.return_pass:
             return True
-        with np.load(path) as z:
-            return "face_mean" in z.files  # a part of an engine without face forces is dragged again
+        with np.load(path) as z:  # a part of an engine without face forces is dragged again
+            return (not with_faces or "face_mean" in z.files) and (not d.return_pass or "ret_mean" in z.files)
 
     display = ProgressDisplay(enabled=None if progress else False, description="drag")
     try:
@@ -332,7 +385,8 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
                 reader = face_force_reader(setup.engine) if with_faces else None
                 setup_info.append({"length_factor": float(factor), "removed_particles": setup.removed,
                                    "n_particles": int(setup.state.n_particles), "dt": float(setup.engine.dt)})
-                total = sum(int(round(d.travel / (speeds[si] * dt_est))) for si, _ in todo)
+                total = sum(int(round(d.travel / (speeds[si] * dt_est))) for si, _ in todo) * (
+                    2 if d.return_pass else 1)
                 display.start(0, total, setup.state.n_particles, dt=dt_est)
             if with_faces:
                 if not rest_part.exists():
@@ -370,6 +424,12 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
                             rec.update(face_mean=fmean[:18].reshape(6, 3), face_se=fse[:18].reshape(6, 3),
                                        group_mean=fmean[18:].reshape(2, 3), group_se=fse[18:].reshape(2, 3),
                                        face_force=_chunk_means(ff, SERIES_POINTS))
+                        if d.return_pass:  # straight back through the bed the first pass left (no restore)
+                            back = drag_once(setup.engine, setup.state, raw["end"], float(angle), float(speed),
+                                             d.travel, progress=display, done_steps=done, face_reader=reader,
+                                             reverse=True)
+                            done += back["time"].size
+                            rec.update(return_record(back, d))
                         _atomic_npz(part, **rec)
                     dr = steady_drift(rec["travelled"], rec["force"], d.travel, d.steady_start)
                     for ci, c in enumerate(("F_par", "F_perp", "F_lift")):
@@ -379,6 +439,9 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
                     if with_faces:
                         for key in ("mean", "se", "group_mean", "group_se"):
                             fm[key][ki, si, ai] = rec["face_" + key if key in ("mean", "se") else key]
+                    if wake is not None:
+                        for key in wake:
+                            wake[key][ki, si, ai] = rec["ret_" + key]
                     series[(ki, si, ai)] = rec
                     overlaps[(ki, si, ai)] = (float(rec["mean_overlap_over_diameter"]),
                                               float(rec["max_overlap_over_diameter"]))
@@ -388,7 +451,8 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
     wall = time.perf_counter() - t_start
 
     measured = {"psi": psi, "speed": speeds, "length_factor": factors, "mean": mean, "se": se, "drift": drift,
-                "faces": fm, "series": series, "overlaps": overlaps, "setup": setup_info, "surface_height": surface,
+                "faces": fm, "wake": wake, "series": series, "overlaps": overlaps, "setup": setup_info,
+                "surface_height": surface,
                 "packing_fraction": packing, "bed_from_cache": bool(from_cache),
                 "n_bed_particles": int(bed.n_particles), "wall_time_s": wall}
     return analyse_and_write(cfg, out, measured)
@@ -402,7 +466,9 @@ def analyse_and_write(cfg, out, measured: dict) -> dict:
     {mean, se (K, S, A, 6, 3), rest, rest_se (K, 6, 3), optional group_mean, group_se (K, S, A, 2, 3): the
     long faces' and the end faces' summed force, block-averaged as sums} [N, world]; series {(k, s, a): record}, overlaps
     {(k, s, a): (mean, max)}, setup (list), surface_height, packing_fraction, bed_from_cache, n_bed_particles,
-    wall_time_s."""
+    wall_time_s; optional wake (drag.return_pass): None or {mean, se, drift (K, S, A, 3): the return pass's
+    (F_par, F_perp, F_lift) opposing the return motion [N], optional group_mean, group_se (K, S, A, 2, 3) [N,
+    world]}; a series record may then hold ret_time, ret_travelled, ret_force."""
     m = measured
     factors = np.asarray(m["length_factor"], float)
     lengths = factors * cfg.robot.link_length
@@ -411,6 +477,8 @@ def analyse_and_write(cfg, out, measured: dict) -> dict:
     if m.get("faces") is not None:
         result["faces"] = face_analysis(cfg, result, m["faces"])
         result.update({"faces_" + k: np.asarray(m["faces"][k], float) for k in ("mean", "se", "rest", "rest_se")})
+    if m.get("wake") is not None:
+        result["wake"] = wake_analysis(result, m["wake"])
     result.update({k: m[k] for k in ("series", "overlaps", "setup", "surface_height", "packing_fraction",
                                      "bed_from_cache", "n_bed_particles", "wall_time_s")})
     return _write_outputs(cfg, Path(out), result)
@@ -558,6 +626,56 @@ def face_analysis(cfg, res: dict, faces: dict) -> dict:
     return out
 
 
+def _ratio_and_error(num, se_num, den, se_den):
+    """num / den (NaN where den = 0) and its first-order standard error |r| sqrt((se_n/n)^2 + (se_d/d)^2)."""
+    num, se_num, den, se_den = (np.asarray(x, float) for x in (num, se_num, den, se_den))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den != 0, num / den, np.nan)
+        se = np.abs(r) * np.sqrt((se_num / num) ** 2 + (se_den / den) ** 2)
+    return r, se
+
+
+def _horizontal(c, se_c):
+    """|(F_par, F_perp)| of (..., 3) components and its first-order standard error."""
+    h = np.hypot(c[..., 0], c[..., 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        se = np.where(h > 0, np.hypot(c[..., 0] * se_c[..., 0], c[..., 1] * se_c[..., 1]) / h, 0.0)
+    return h, se
+
+
+def wake_analysis(res: dict, wake: dict) -> dict:
+    """The return pass beside the first (module docstring, "Return pass"): both in the convention "positive when
+    opposing that pass's motion", ratios return / first per component and of the horizontal magnitude
+    |(F_par, F_perp)| (defined at every angle, where a component's ratio is not: F_par at 90 deg is ~0), with
+    first-order errors; with faces the long-face / end-face split of both passes. Pure numpy.
+
+    ``wake``: mean, se, drift (K, S, A, 3) of the return (already sign-corrected, ``return_record``); optional
+    group_mean, group_se (K, S, A, 2, 3) [N, world] (long faces, end faces)."""
+    first = np.stack([res["mean"][c] for c in ("F_par", "F_perp", "F_lift")], axis=-1)
+    se_first = np.stack([res["se"][c] for c in ("F_par", "F_perp", "F_lift")], axis=-1)
+    ret, se_ret = np.asarray(wake["mean"], float), np.asarray(wake["se"], float)
+    ratio, se_ratio = _ratio_and_error(ret, se_ret, first, se_first)
+    h_first, se_h_first = _horizontal(first, se_first)
+    h_ret, se_h_ret = _horizontal(ret, se_ret)
+    ratio_h, se_ratio_h = _ratio_and_error(h_ret, se_h_ret, h_first, se_h_first)
+    out = {"first": first, "se_first": se_first, "return": ret, "se_return": se_ret,
+           "drift_return": np.asarray(wake["drift"], float), "ratio": ratio, "se_ratio": se_ratio,
+           "horizontal_first": h_first, "horizontal_return": h_ret, "ratio_horizontal": ratio_h,
+           "se_ratio_horizontal": se_ratio_h}
+    if wake.get("group_mean") is not None and "faces" in res:
+        gm, gs = np.asarray(wake["group_mean"], float), np.asarray(wake["group_se"], float)
+        fc = res["faces"]
+        out["faces"] = {"long_first": fc["long"], "end_first": fc["end"],
+                        "long_return": motion_components(gm[..., 0, :], reverse=True),
+                        "end_return": motion_components(gm[..., 1, :], reverse=True),
+                        "se_long_return": gs[..., 0, :], "se_end_return": gs[..., 1, :]}
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for p in ("first", "return"):
+                tot = out[p][..., :2]
+                out["faces"][f"end_share_{p}"] = np.where(tot != 0, out["faces"][f"end_{p}"][..., :2] / tot, np.nan)
+    return out
+
+
 def _ratio(a, b):
     return float(a / b) if b != 0 else float("nan")
 
@@ -677,8 +795,13 @@ def _write_outputs(cfg, out: Path, res: dict) -> dict:
                                  ).attrs["units"] = FACE_LINK_UNITS
                 g.attrs["leading_face"] = FACE_NAMES[int(res["faces"]["leading_face"][ai])] if "faces" in res \
                     else ""
+            if "ret_force" in rec:  # the return pass (drag.return_pass), along -U from where the first ended
+                for name in ("time", "travelled", "force"):
+                    g.create_dataset("return_" + name, data=rec["ret_" + name]).attrs["units"] = UNITS[name]
         if "faces" in res:
             _write_faces_h5(h5.create_group("faces"), res)
+        if "wake" in res:
+            _write_wake_h5(h5.create_group("wake"), res["wake"])
         h5.attrs["units"] = json.dumps(UNITS)
         h5.attrs["conventions"] = CONVENTIONS
         h5.attrs["config"] = json.dumps(cfg.resolved(), sort_keys=True)
@@ -695,6 +818,8 @@ def _write_outputs(cfg, out: Path, res: dict) -> dict:
     summary["files"] = {"h5": str(h5_path), **{k: str(v) for k, v in law_paths.items()}}
     png = drag_law_figure(read_drag(h5_path), out)
     summary["files"]["figure"] = str(png)
+    if "wake" in res:
+        summary["files"]["wake_figure"] = str(wake_figure(res, out))
     summary["files"]["summary"] = str(_write_json(out / "drag_summary.json", summary))
     return summary
 
@@ -768,6 +893,8 @@ def _summary(cfg, res, provenance) -> dict:
                            "se_F_perp": res["end"]["se_F_perp"].tolist(), "units": "N"}
     out["faces"] = _faces_summary(cfg, res) if "faces" in res else {
         "available": False, "note": "this dem engine reports no per-face forces: whole-link law only"}
+    if "wake" in res:
+        out["wake"] = _wake_summary(res)
     return out
 
 
@@ -914,6 +1041,112 @@ def _write_faces_h5(g, res):
         "T = -(F - F_rest).e sgn(v.e) / A, e = body y, A = link_width x link_height.")
 
 
+WAKE_CONVENTIONS = (
+    "Return pass (drag.return_pass): after the first pass of each (length, speed, psi) the link is dragged straight "
+    "back along -U (cos psi, sin psi, 0) over the same travel through the bed the first pass left (no restore). "
+    "Both passes in the convention 'positive when opposing that pass's motion': first (-F.x, -F.y, F.z), return "
+    "(F.x, F.y, F.z); F_lift = F.z in both. Steady window and block errors as the first pass's. ratio_* = return / "
+    "first (NaN where the first is 0); ratio_horizontal = |(F_par, F_perp)| return / first; se_* first-order. "
+    "Arrays (K lengths, S speeds, A angles[, 3 = F_par, F_perp, F_lift]). On the return the end faces swap roles "
+    "(the first pass's trailing face leads). The law is fitted to the first pass only.")
+
+
+def _wake_cases(res) -> list:
+    w = res["wake"]
+    psi, speeds, factors = res["psi"], res["speed"], res["length_factor"]
+    comps = ("F_par", "F_perp", "F_lift")
+    cases = []
+    for idx in np.ndindex(w["first"].shape[:3]):
+        ki, si, ai = idx
+        case = {"length_factor": float(factors[ki]), "speed": float(speeds[si]),
+                "psi_deg": float(np.degrees(psi[ai]))}
+        for p in ("first", "return"):
+            case[p] = {c: float(w[p][idx][i]) for i, c in enumerate(comps)}
+            case[p].update({"se_" + c: float(w["se_" + p][idx][i]) for i, c in enumerate(comps)})
+            case[p]["horizontal"] = float(w["horizontal_" + p][idx])
+        case["return_over_first"] = {c: float(w["ratio"][idx][i]) for i, c in enumerate(comps)}
+        case["return_over_first"].update({"se_" + c: float(w["se_ratio"][idx][i]) for i, c in enumerate(comps)})
+        case["return_over_first"]["horizontal"] = float(w["ratio_horizontal"][idx])
+        case["return_over_first"]["se_horizontal"] = float(w["se_ratio_horizontal"][idx])
+        case["return_drift"] = {c: float(w["drift_return"][idx][i]) for i, c in enumerate(comps)}
+        if "faces" in w:
+            f = w["faces"]
+            case["faces"] = {f"{part}_{p}": {c: float(f[f"{part}_{p}"][idx][i]) for i, c in enumerate(comps)}
+                             for part in ("long", "end") for p in ("first", "return")}
+            case["faces"].update({f"end_share_{p}": {c: float(f[f"end_share_{p}"][idx][i])
+                                                     for i, c in enumerate(comps[:2])} for p in ("first", "return")})
+        cases.append(case)
+    return cases
+
+
+def _wake_summary(res) -> dict:
+    """drag_summary.json ``wake``: the return pass beside the first, per (length, speed, psi)."""
+    w = res["wake"]
+    rh = w["ratio_horizontal"][np.isfinite(w["ratio_horizontal"])]
+    return {"return_pass": True, "conventions": WAKE_CONVENTIONS,
+            "units": "N (forces), 1 (ratios)", "faces": "faces" in w,
+            "ratio_horizontal_mean": float(rh.mean()) if rh.size else None,
+            "ratio_horizontal_min": float(rh.min()) if rh.size else None,
+            "ratio_horizontal_max": float(rh.max()) if rh.size else None,
+            "cases": _wake_cases(res)}
+
+
+def _write_wake_h5(g, w: dict):
+    """Group ``wake/`` of drag.h5 (``WAKE_CONVENTIONS``)."""
+    def put(name, arr, units):
+        g.create_dataset(name, data=np.asarray(arr)).attrs["units"] = units
+
+    for i, c in enumerate(("F_par", "F_perp", "F_lift")):
+        put(c, w["return"][..., i], "N (return pass, opposing the return motion)")
+        put("se_" + c, w["se_return"][..., i], "N")
+        put("first_" + c, w["first"][..., i], "N (first pass, as the top-level " + c + ")")
+        put("drift_" + c, w["drift_return"][..., i], "N (second-half minus first-half mean of the return's window)")
+        put("ratio_" + c, w["ratio"][..., i], "1 (return / first)")
+        put("se_ratio_" + c, w["se_ratio"][..., i], "1")
+    put("ratio_horizontal", w["ratio_horizontal"], "1 (|(F_par, F_perp)| return / first)")
+    put("se_ratio_horizontal", w["se_ratio_horizontal"], "1")
+    if "faces" in w:
+        for key, arr in w["faces"].items():
+            put(key, arr, "1 (end faces / link, F_par, F_perp)" if key.startswith("end_share") else
+                "N (F_par, F_perp, F_lift opposing that pass's motion)")
+    g.attrs["conventions"] = WAKE_CONVENTIONS
+
+
+def wake_figure(res, out_dir) -> Path:
+    """``drag_wake.png``: per speed, the reference length's F_par and F_perp against psi, first pass (filled) and
+    return pass through the wake (open), with standard errors; below, the return / first ratio of the horizontal
+    force |(F_par, F_perp)|."""
+    from validation.analysis.figures import plt
+
+    w = res["wake"]
+    psi_deg = np.degrees(res["psi"])
+    ref = reference_length_index(res["length_factor"])
+    fig, (ax, axr) = plt.subplots(2, 1, figsize=(7.0, 6.5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    colours = plt.cm.viridis(np.linspace(0.0, 0.8, max(res["speed"].size, 1)))
+    for si, u in enumerate(res["speed"]):
+        col = colours[si]
+        for i, (c, mk) in enumerate((("F_par", "s"), ("F_perp", "o"))):
+            ax.errorbar(psi_deg, w["first"][ref, si, :, i], yerr=w["se_first"][ref, si, :, i], fmt=mk + "-",
+                        color=col, ms=5, capsize=2, label=f"{u:g} m/s {c} first pass")
+            ax.errorbar(psi_deg, w["return"][ref, si, :, i], yerr=w["se_return"][ref, si, :, i], fmt=mk + "--",
+                        color=col, mfc="none", ms=6, capsize=2, label=f"{u:g} m/s {c} return (wake)")
+        axr.errorbar(psi_deg, w["ratio_horizontal"][ref, si], yerr=w["se_ratio_horizontal"][ref, si], fmt="o-",
+                     color=col, capsize=2, label=f"{u:g} m/s")
+    axr.axhline(1.0, color="0.5", lw=0.8)
+    ax.set(ylabel="force opposing the motion (N)",
+           title=f"Drag through its own wake: link of {res['link_length'][ref]:g} m")
+    axr.set(xlabel=r"angle $\psi$ between velocity and axis (deg)", ylabel="|F| return / first", xlim=(-2, 92))
+    ax.legend(fontsize=7)
+    axr.legend(fontsize=7)
+    for a in (ax, axr):
+        a.grid(alpha=0.3)
+    path = Path(out_dir) / "drag_wake.png"
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def _write_json(path: Path, doc) -> Path:
     atomic_write_text(path, json.dumps(doc, indent=2, default=_json_default) + "\n")
     return path
@@ -936,8 +1169,9 @@ def read_drag(path) -> dict:
     with h5py.File(path, "r") as h5:
         data = {name: h5[name][()] for name in h5 if isinstance(h5[name], h5py.Dataset)}
         data["attrs"] = attrs(h5)
-        if "faces" in h5:
-            g = h5["faces"]
-            data["faces"] = {name: g[name][()] for name in g}
-            data["faces"]["attrs"] = attrs(g)
+        for group in ("faces", "wake"):
+            if group in h5:
+                g = h5[group]
+                data[group] = {name: g[name][()] for name in g}
+                data[group]["attrs"] = attrs(g)
     return data
