@@ -64,3 +64,16 @@ def test_both_digests_follow_the_engine_version(monkeypatch):
 def test_run_folders_are_named_by_the_run_digest(tmp_path):
     from validation.campaign.runner import run_dir
     assert run_dir(tmp_path, cfg("rft.frame='average'")) == run_dir(tmp_path, BASE) == tmp_path / "runs" / BASE.digest()
+
+
+def test_the_campaign_contrast_laws_change_no_run_digest(tmp_path):
+    from validation.config import load_campaign
+
+    def digests(contrast):
+        return [r.digest for r in load_campaign(overrides=parse_overrides(
+            ['campaign.name="d"', f"campaign.prediction.contrast={contrast}",
+             'campaign.sweeps={"gait.amplitude"=[0.5, 1.0]}'])).runs()]
+
+    base = digests('["plastic-6mm", "viscous"]')
+    assert len(set(base)) == 2
+    assert digests("[]") == base and digests('["glass-3mm"]') == base

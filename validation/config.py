@@ -205,12 +205,15 @@ class CampaignGroup(_Section):
 
 class PredictionConfig(_Section):
     """How rft_model predicts each run's gait: connection grid (min, max, n) [rad], directions, steps per cycle,
-    and the number of amplitudes on the RFT curves of the sweep figures."""
+    the number of amplitudes on the RFT curves of the sweep figures, and ``contrast``: more laws (presets or law
+    files, relative to the config file's folder) every run is also predicted with, beside the comparison law
+    (``validation.analysis.compare``: comparison/contrast.csv). Analysis only: in no run's digest."""
 
     grid: tuple[float, float, int] = (-2.5, 2.5, 41)
     directions: int = Field(24, ge=3)
     steps: int = Field(400, ge=8)
     curve_points: int = Field(25, ge=2)
+    contrast: tuple[str, ...] = ("plastic-6mm", "viscous")
 
     @model_validator(mode="after")
     def _grid(self):
@@ -603,6 +606,21 @@ def _check_campaign_law(law: str, source_dir: Path | None) -> tuple[str, str | N
     return resolve_law(law, source_dir, "campaign.law", extra_names=CAMPAIGN_LAWS)
 
 
+def _check_contrast_laws(laws, source_dir: Path | None) -> tuple[tuple[str, ...], list[str]]:
+    """[campaign.prediction].contrast resolved like [rft].law (presets as they are, law files as absolute paths)
+    and its problems: each entry a preset or an existing law file, none twice."""
+    out, problems = [], []
+    for i, value in enumerate(laws):
+        law, why = resolve_law(value, source_dir, f"campaign.prediction.contrast.{i}")
+        if why:
+            problems.append(why + " (contrast laws: presets or law files; 'rft' and 'calibrate' are "
+                                  "campaign.law choices only)")
+        elif law in out:
+            problems.append(f"campaign.prediction.contrast.{i}: {value!r} is listed twice")
+        out.append(law)
+    return tuple(out), problems
+
+
 def _resolve_swept_laws(campaign: dict, source_dir: Path | None, problems: list[str]) -> dict:
     """rft.law values in [campaign] sweeps and groups' set/sweeps resolved like [rft].law (key path -> values)."""
     def fix_table(table, where, stop):
@@ -696,6 +714,10 @@ def load_campaign(path: str | Path | None = None, overrides: dict | None = None)
         if why:
             problems.append(why)
         section = section.model_copy(update={"law": law})
+        contrast, contrast_problems = _check_contrast_laws(section.prediction.contrast, source_dir)
+        problems += contrast_problems
+        section = section.model_copy(update={"prediction": section.prediction.model_copy(
+            update={"contrast": contrast})})
         expanded, sweep_problems = expand_campaign(base, section)
         problems += sweep_problems
         for i, (group, values, run_data) in enumerate(expanded):  # (bad sweeps left out of the expansion)

@@ -30,6 +30,20 @@ Outputs (``compare_campaign``), in ``OUT/comparison/``:
   File attributes: units, conventions, law, campaign name, format "sandswim-comparison" version 1.
 - ``summary.csv``: one row per run, columns ``SUMMARY_COLUMNS`` (relative difference (DEM - p) / |p|, empty
   where |p| < 1e-6; dem_over_rft_* = DEM / RFT likewise).
+
+Contrast (issue 11 item 4): every finished run is also predicted with more laws (``contrast_laws``), labelled
+- ``campaign``: the comparison law itself (the rows of summary.csv again);
+- ``campaign_side_only``: where the comparison law is a sandswim-law/2 law with end faces
+  (``rft_model.laws.LawWithEndFaces``, e.g. a calibration's drag_law_v2.json), its side law alone, without end faces;
+- each law of ``[campaign.prediction].contrast`` (default plastic-6mm and viscous): the preset's name or the law
+  file's stem (one the comparison law already is is left out).
+Each label in its own ``rft.frame`` (the optimal frame is the law's own: the DEM is moved into each, so the DEM
+columns differ between labels only there). Outputs: ``contrast.csv`` (one row per finished run x label x
+prediction, columns ``CONTRAST_COLUMNS``; reldiff = (DEM - p) / |p|, empty where |p| < 1e-6), and in comparison.h5
+``runs/<key>/contrast/<label>/``: ``dem/mean``, ``dem/std``, ``dem/per_cycle`` and ``{rft,connection,ccf}/net``
+(attributes law_label, law_source, law_kind, description, frame, units), and on each sweep
+``sweeps/<sweep>/contrast/<label>/``: ``amplitude``, ``rft``, ``connection``, ``ccf`` (the law's curves).
+``paper_contrast(rows)`` answers issue 11 item 6's two contrast questions from contrast.csv's rows.
 """
 
 from __future__ import annotations
@@ -58,6 +72,12 @@ SUMMARY_COLUMNS = (
     + [f"dem_over_rft_{c}" for c in COMPONENTS]
     + ["inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter", "n_particles", "dt_s",
        "steps", "wall_time_s"])
+CONTRAST_COLUMNS = (
+    ["index", "digest", "group", "label", "gait", "amplitude", "direction", "frame", "cycles", "law_label",
+     "law_source", "law_kind", "description", "prediction"]
+    + list(COMPONENTS) + [f"dem_{c}" for c in COMPONENTS] + [f"dem_std_{c}" for c in COMPONENTS]
+    + [f"reldiff_{c}" for c in COMPONENTS] + ["rft_unconverged"])
+CAMPAIGN_LABEL, SIDE_LABEL = "campaign", "campaign_side_only"
 UNITS = {"xi": "BL/cycle, BL/cycle, rad/cycle (xi T, comparison-frame components)",
          "displacement": "BL, BL, rad (h(0)^-1 h(s) of the comparison frame, from the cycle's start)",
          "phase": "t / T within the cycle", "amplitude": "rad (butterfly: scale factor)"}
@@ -74,14 +94,73 @@ class Predictors:
         self.grid, self.directions, self.steps = tuple(grid), int(directions), int(steps)
         self._cache = {}
 
-    def get(self, law: str, frame: str):
+    def get(self, law: str, frame: str, side_only: bool = False):
+        """The predictor of a law (preset or file) in a frame; side_only: the law's side law alone."""
         from rft_model.laws import load_law
         from rft_model.predict import Predictor
 
-        key = (law, frame)
+        key = (law, frame, side_only)
         if key not in self._cache:
-            self._cache[key] = Predictor(load_law(law), frame, self.grid, self.directions)
+            obj = load_law(law)
+            if side_only:
+                obj = side_law(obj)
+                if obj is None:
+                    raise ValueError(f"law {law}: has no side law with end faces to leave out")
+            self._cache[key] = Predictor(obj, frame, self.grid, self.directions)
         return self._cache[key]
+
+
+def side_law(law):
+    """The side law of a law with end faces (``rft_model.laws.LawWithEndFaces``), else None."""
+    from rft_model.laws import LawWithEndFaces
+
+    if isinstance(law, LawWithEndFaces) and law.end_face is not None and law.side is not None:
+        return law.side
+    return None
+
+
+def _law_name(law: str) -> str:
+    from rft_model.laws import PRESET_NAMES
+    return law if law in PRESET_NAMES else Path(law).stem
+
+
+def _law_file_name(law: str) -> str:
+    from rft_model.laws import PRESET_NAMES
+    return f"preset {law}" if law in PRESET_NAMES else f"law file {Path(law).name}"
+
+
+def contrast_laws(run_law: str, contrast=()) -> list[dict]:
+    """The laws a run is predicted with (module docstring): [{label, source, side_only, kind, description}], the
+    comparison law first. A law file that is gone is a ValueError naming it."""
+    from rft_model.laws import LawError, load_law
+
+    def loaded(source, what):
+        try:
+            return load_law(source)
+        except LawError as err:
+            raise ValueError(f"{what}: {err}") from None
+
+    main = loaded(run_law, "the comparison law")
+    side = side_law(main)
+    faces = ", with its end faces (side law + end faces)" if side is not None else ""
+    out = [{"label": CAMPAIGN_LABEL, "source": run_law, "side_only": False, "kind": main.kind,
+            "description": f"the comparison law ({_law_file_name(run_law)}){faces}"}]
+    if side is not None:
+        out.append({"label": SIDE_LABEL, "source": run_law, "side_only": True, "kind": side.kind,
+                    "description": f"the comparison law's side law alone ({_law_file_name(run_law)}), "
+                                   f"without end faces"})
+    labels = {e["label"] for e in out}
+    for i, source in enumerate(contrast):
+        if source == run_law:
+            continue
+        law = loaded(source, f"campaign.prediction.contrast.{i}")
+        label = _law_name(source)
+        while label in labels:
+            label = f"{label}_{i}"
+        labels.add(label)
+        out.append({"label": label, "source": source, "side_only": False, "kind": law.kind,
+                    "description": f"contrast law: {_law_file_name(source)}"})
+    return out
 
 
 def dem_cycles(run_directory, frame, body_length: float) -> dict:
@@ -137,12 +216,12 @@ def _reach(gait) -> float:
 
 
 def sweep_curves(predictors: Predictors, law: str, frame: str, gait_name: str, direction: str, amplitudes,
-                 n_points: int) -> dict:
+                 n_points: int, side_only: bool = False) -> dict:
     """RFT curves over amplitude for the sweep figures: from 0.1 rad to 1.15 x the largest run amplitude,
     limited to gaits inside the connection grid."""
     from swimmer.gaits import make_gait
 
-    predictor = predictors.get(law, frame)
+    predictor = predictors.get(law, frame, side_only)
     hi = min(predictors.grid[1], -predictors.grid[0])
     top = 1.15 * max(amplitudes)
     grid = np.linspace(min(0.1, 0.5 * min(amplitudes)), top, n_points)
@@ -200,10 +279,11 @@ def compare_campaign(out_dir, progress=False) -> dict:
     law = manifest["law"]
     pc = manifest["config"]["campaign"]["prediction"]
     predictors = Predictors(pc["grid"], pc["directions"], pc["steps"])
+    contrast = _contrast_of(manifest)
     expanded, keys = campaign_run_configs(manifest), run_keys(manifest)
     cdir = out / "comparison"
     cdir.mkdir(parents=True, exist_ok=True)
-    rows, per_run, sweep_points = [], {}, {}
+    rows, per_run, sweep_points, contrast_rows = [], {}, {}, []
     for entry in manifest["runs"]:
         d = out / entry["dir"]
         cfg = expanded.get(entry["index"])
@@ -233,7 +313,17 @@ def compare_campaign(out_dir, progress=False) -> dict:
         dem = dem_cycles(d, predictor.frame, body_length)
         pred = predicted_cycle(predictor, gait, predictors.steps)
         key = keys[entry["index"]]
-        per_run[key] = {"dem": dem, "pred": pred, "cfg": cfg, "entry": entry, "law": run_law}
+        laws = contrast_laws(run_law, contrast)
+        versus = {}
+        for spec in laws:
+            if spec["label"] == CAMPAIGN_LABEL:
+                versus[spec["label"]] = {"spec": spec, "dem": dem, "pred": pred, "frame": frame_name}
+                continue
+            other = predictors.get(spec["source"], frame_name, spec["side_only"])
+            versus[spec["label"]] = {"spec": spec, "dem": dem_cycles(d, other.frame, body_length),
+                                     "pred": predicted_cycle(other, gait, predictors.steps), "frame": frame_name}
+        contrast_rows += _contrast_rows(entry, cfg, versus, out)
+        per_run[key] = {"dem": dem, "pred": pred, "cfg": cfg, "entry": entry, "law": run_law, "contrast": versus}
         for i, c in enumerate(COMPONENTS):
             row[f"dem_{c}"], row[f"dem_std_{c}"] = dem["mean"][i], dem["std"][i]
             for p in PREDICTIONS:
@@ -259,19 +349,60 @@ def compare_campaign(out_dir, progress=False) -> dict:
         label = (family if len({k for k, _, _ in sweep_points}) == len(sweep_points)
                  else f"{family}_{Path(str(run_law)).stem}_{frame_name}")
         curves = sweep_curves(predictors, run_law, frame_name, name, direction, amps, pc["curve_points"])
+        contrast_curves = {}
+        for spec in contrast_laws(run_law, contrast)[1:]:
+            contrast_curves[spec["label"]] = (
+                sweep_curves(predictors, spec["source"], frame_name, name, direction, amps, pc["curve_points"],
+                             side_only=spec["side_only"]), spec)
         order = np.argsort(amps)
         curves.update({"dem_amplitude": np.asarray(amps, float)[order],
                        "dem_mean": np.array([per_run[digests[i]]["dem"]["mean"] for i in order]),
                        "dem_std": np.array([per_run[digests[i]]["dem"]["std"] for i in order]),
                        "dem_digest": np.array([digests[i] for i in order], dtype="S")})
-        sweeps[label] = (curves, {"gait": name, "direction": direction, "law": run_law, "frame": frame_name})
+        sweeps[label] = (curves, {"gait": name, "direction": direction, "law": run_law, "frame": frame_name},
+                         contrast_curves)
 
-    h5_path = write_comparison(cdir / "comparison.h5", manifest, per_run, sweeps)
+    h5_path = write_comparison(cdir / "comparison.h5", manifest, per_run, sweeps, out)
     csv_path = write_summary_csv(cdir / "summary.csv", rows)
-    return {"comparison": str(h5_path), "csv": str(csv_path), "runs": len(per_run)}
+    contrast_path = write_csv(cdir / "contrast.csv", contrast_rows, CONTRAST_COLUMNS)
+    return {"comparison": str(h5_path), "csv": str(csv_path), "contrast": str(contrast_path), "runs": len(per_run)}
 
 
-def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict) -> Path:
+def _contrast_of(manifest: dict) -> tuple:
+    """[campaign.prediction].contrast of the manifest's campaign (its default where an older manifest has none)."""
+    from ..config import PredictionConfig
+
+    pc = manifest["config"]["campaign"]["prediction"]
+    return tuple(pc["contrast"]) if "contrast" in pc else PredictionConfig().contrast
+
+
+def _source_for_files(source: str, out: Path) -> str:
+    from ..campaign.manifest import recorded_law
+    return recorded_law(source, out)
+
+
+def _contrast_rows(entry: dict, cfg: dict, versus: dict, out: Path) -> list[dict]:
+    """contrast.csv's rows of one run: one per law label and prediction."""
+    g = cfg["gait"]
+    rows = []
+    for label, v in versus.items():
+        spec, dem, pred = v["spec"], v["dem"], v["pred"]
+        for p in PREDICTIONS:
+            row = {"index": entry["index"], "digest": entry["digest"], "group": entry["group"],
+                   "label": entry["label"], "gait": g["name"], "amplitude": g["amplitude"],
+                   "direction": g["direction"], "frame": v["frame"], "cycles": len(dem["per_cycle"]),
+                   "law_label": label, "law_source": _source_for_files(spec["source"], out), "law_kind": spec["kind"],
+                   "description": spec["description"], "prediction": p,
+                   "rft_unconverged": pred["rft_unconverged"] if p == "rft" else ""}
+            for i, c in enumerate(COMPONENTS):
+                row[c] = pred[p]["net"][i]
+                row[f"dem_{c}"], row[f"dem_std_{c}"] = dem["mean"][i], dem["std"][i]
+                row[f"reldiff_{c}"] = _rel(dem["mean"][i], pred[p]["net"][i])
+            rows.append(row)
+    return rows
+
+
+def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict, out: Path | None = None) -> Path:
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update({"format": "sandswim-comparison", "format_version": 1, "campaign": manifest["name"],
                         "law": manifest["law"], "units": json.dumps(UNITS),
@@ -294,17 +425,42 @@ def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict) ->
                 for k, v in r["pred"][p].items():
                     g[f"{p}/{k}"] = v
             g["ccf/net"] = r["pred"]["ccf"]["net"]
-        for label, (curves, attrs) in sweeps.items():
+            for label, v in r.get("contrast", {}).items():
+                c = g.create_group(f"contrast/{label}")
+                c.attrs.update(_contrast_attrs(v["spec"], out, frame=v["frame"]))
+                for k in ("mean", "std", "per_cycle"):
+                    c[f"dem/{k}"] = v["dem"][k]
+                for p in PREDICTIONS:
+                    c[f"{p}/net"] = v["pred"][p]["net"]
+                c.attrs["rft_unconverged"] = v["pred"]["rft_unconverged"]
+        for label, (curves, attrs, *more) in sweeps.items():
             g = f.create_group(f"sweeps/{label}")
             g.attrs.update(attrs)
             for k, v in curves.items():
                 g[k] = v
+            for law_label, (lc, spec) in (more[0] if more else {}).items():
+                c = g.create_group(f"contrast/{law_label}")
+                c.attrs.update(_contrast_attrs(spec, out))
+                for k, v in lc.items():
+                    c[k] = v
     return path
 
 
+def _contrast_attrs(spec: dict, out, **extra) -> dict:
+    source = spec["source"] if out is None else _source_for_files(spec["source"], out)
+    return {"law_label": spec["label"], "law_source": source, "law_kind": spec["kind"],
+            "description": spec["description"], "side_only": spec["side_only"],
+            "units": json.dumps({"net": "BL, BL, rad per cycle (x, y, theta) in the label's rft.frame",
+                                 "amplitude": UNITS["amplitude"]}), **extra}
+
+
 def write_summary_csv(path: Path, rows: list[dict]) -> Path:
+    return write_csv(path, rows, SUMMARY_COLUMNS)
+
+
+def write_csv(path: Path, rows: list[dict], columns) -> Path:
     with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS)
+        w = csv.DictWriter(fh, fieldnames=columns)
         w.writeheader()
         for row in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
@@ -328,3 +484,110 @@ def load_comparison(path) -> dict:
 def read_summary_csv(path) -> list[dict]:
     with Path(path).open(newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+PAPER_UNIT_CIRCLE_RATIO = 1.55  # REFERENCE.md section 7: the granular unit circle moves about 1.55 x the viscous one
+_PRED_NAMES = {"rft": "nonlinear RFT", "connection": "connection integral", "ccf": "CCF estimate"}
+
+
+def _num(value):
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _forward(row, key="x"):
+    """Forward displacement per cycle: x, or -x for a counter-clockwise circle (which swims backwards)."""
+    x = _num(row[key])
+    return -x if row["gait"] == "circle" and row["direction"] == "ccw" else x
+
+
+def paper_contrast(rows) -> dict:
+    """Issue 11 item 6's contrast questions measured from contrast.csv's rows (strings or numbers):
+
+    - ``unit_circle``: per circle run of amplitude 1 rad, x of DEM (the campaign law's frame) and of each granular
+      law's three predictions over x of the viscous law's same prediction (the paper: about 1.55);
+    - ``butterfly``: per butterfly run, whether its forward x exceeds every circle run's (clockwise: x,
+      counter-clockwise: -x), for DEM and each law's three predictions.
+    Returns {unit_circle: [...], butterfly: [...], statements: [str]}; statements say what is measured, and what is
+    missing (no such run, no viscous law among the labels)."""
+    by_run: dict[int, dict] = {}
+    for r in rows:
+        by_run.setdefault(int(r["index"]), {})[(r["law_label"], r["prediction"])] = r
+    statements, unit, butterfly = [], [], []
+
+    def first(run):
+        return next(iter(run.values()))
+
+    circles = {i: run for i, run in by_run.items() if first(run)["gait"] == "circle"}
+    for i, run in sorted(circles.items()):
+        head = first(run)
+        if abs(_num(head["amplitude"]) - 1.0) > 1e-9:
+            continue
+        viscous = next((lab for (lab, p), r in run.items() if r["law_kind"] == "viscous"), None)
+        own = "; optimal frame: each law's own, the DEM in the comparison law's" if head["frame"] == "optimal" else ""
+        where = f"run {i} ({head['label']}: {head['direction']} circle, {head['frame']} frame{own})"
+        if viscous is None:
+            statements.append(f"Unit circle, {where}: no viscous law among the labels (add \"viscous\" to "
+                              f"[campaign.prediction].contrast), so no granular/viscous ratio.")
+            continue
+        ref = {p: _num(run[(viscous, p)]["x"]) for p in PREDICTIONS}
+        dem = run[(CAMPAIGN_LABEL, "rft")]
+        entry = {"index": i, "label": head["label"], "viscous_label": viscous, "viscous_x": ref,
+                 "dem_x": _num(dem["dem_x"]), "dem_std_x": _num(dem["dem_std_x"]),
+                 "dem_over_viscous": {p: _num(dem["dem_x"]) / ref[p] if abs(ref[p]) > SMALL else float("nan")
+                                      for p in PREDICTIONS}, "laws": {}}
+        for lab in dict.fromkeys(lab for lab, _ in run):
+            if run[(lab, "rft")]["law_kind"] == "viscous":
+                continue
+            entry["laws"][lab] = {p: _num(run[(lab, p)]["x"]) / ref[p] if abs(ref[p]) > SMALL else float("nan")
+                                  for p in PREDICTIONS}
+        unit.append(entry)
+        laws = "; ".join(f"{lab} " + " / ".join(f"{v:.3g}" for v in ratios.values())
+                         for lab, ratios in entry["laws"].items())
+        statements.append(
+            f"Unit circle, {where}: DEM x = {entry['dem_x']:.4g} +- {entry['dem_std_x']:.2g} BL per cycle (std over "
+            f"cycles) is {entry['dem_over_viscous']['rft']:.3g} x viscous RFT's x = {ref['rft']:.4g} BL "
+            f"(the paper: about {PAPER_UNIT_CIRCLE_RATIO} for the granular swimmer). Granular law / viscous ratio "
+            f"of x, nonlinear RFT / connection integral / CCF estimate: {laws or 'no granular law'}.")
+    flies = {i: run for i, run in by_run.items() if first(run)["gait"] == "butterfly"}
+    if flies and not circles:
+        statements.append("Butterfly: no circle run to compare with.")
+    for i, run in sorted(flies.items()) if circles else ():
+        head = first(run)
+        entry = {"index": i, "label": head["label"], "dem": {}, "laws": {}}
+        dem_b = run[(CAMPAIGN_LABEL, "rft")]
+        best = max(circles.items(), key=lambda kv: _forward(kv[1][(CAMPAIGN_LABEL, "rft")], "dem_x"))
+        best_row = best[1][(CAMPAIGN_LABEL, "rft")]
+        b, c = _num(dem_b["dem_x"]), _forward(best_row, "dem_x")
+        spread = float(np.hypot(_num(dem_b["dem_std_x"]), _num(best_row["dem_std_x"])))
+        entry["dem"] = {"butterfly_x": b, "best_circle_x": c, "best_circle": best_row["label"], "exceeds": b > c,
+                        "combined_std": spread}
+        parts = []
+        for lab in dict.fromkeys(lab for lab, _ in run):
+            verdicts = {}
+            for p in PREDICTIONS:
+                have = {j: _forward(cr[(lab, p)]) for j, cr in circles.items() if (lab, p) in cr}
+                if not have:
+                    continue
+                j = max(have, key=have.get)
+                verdicts[p] = {"butterfly_x": _num(run[(lab, p)]["x"]), "best_circle_x": have[j],
+                               "best_circle": circles[j][(lab, p)]["label"],
+                               "exceeds": _num(run[(lab, p)]["x"]) > have[j]}
+            entry["laws"][lab] = verdicts
+            if verdicts:
+                parts.append(f"{lab}: " + ", ".join(
+                    f"{_PRED_NAMES[p]} {v['butterfly_x']:.4g} vs {v['best_circle_x']:.4g} "
+                    f"({'exceeds' if v['exceeds'] else 'does not exceed'})" for p, v in verdicts.items()))
+        butterfly.append(entry)
+        statements.append(
+            f"Butterfly, run {i} ({head['label']}, {head['frame']} frame) against {len(circles)} circle run(s): DEM x = "
+            f"{b:.4g} BL per cycle {'exceeds' if b > c else 'does not exceed'} the largest circle's "
+            f"{c:.4g} ({best_row['label']}; difference {b - c:.2g}, combined std over cycles {spread:.2g}). "
+            f"Each law, butterfly x vs the largest circle x: " + "; ".join(parts) + ".")
+    if not unit and not any(s.startswith("Unit circle") for s in statements):
+        statements.append("Unit circle: no finished circle run of amplitude 1 rad.")
+    if not flies:
+        statements.append("Butterfly: no finished butterfly run.")
+    return {"unit_circle": unit, "butterfly": butterfly, "statements": statements}

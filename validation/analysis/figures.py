@@ -246,6 +246,7 @@ def _drag_face_panels(ax, ax_end, faces, psi, li, grid, basis):
 # Drawn from ``validation.analysis.compare``'s comparison.h5 (``load_comparison``): DEM beside rft_model, BL and rad.
 _DEM_STYLE = dict(color="k", lw=1.6, alpha=0.6, zorder=3)
 _PRED_COLOURS = {"rft": "tab:blue", "connection": "tab:orange", "ccf": "tab:green"}
+_CONTRAST_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 
 
 def _save_as(fig, out_dir, name, fmt):
@@ -293,6 +294,12 @@ def _sweep_axes(data, label, component, ax, ylabel):
         ls, name = _PRED_STYLE[p]
         if len(amp):
             ax.plot(amp, data[f"{base}/{p}"][:, component], ls=ls, color=_PRED_COLOURS[p], label=name)
+    others = sorted({k.split("/")[3] for k in data if k.startswith(f"{base}/contrast/") and k.endswith("/rft")})
+    for law, colour in zip(others, _CONTRAST_COLOURS):  # contrast laws: nonlinear RFT only, dashed, in their frames
+        c_amp = data[f"{base}/contrast/{law}/amplitude"]
+        if len(c_amp):
+            ax.plot(c_amp, data[f"{base}/contrast/{law}/rft"][:, component], ls=(0, (5, 2)), lw=1.0,
+                    color=colour, label=f"{law}: nonlinear RFT")
     ax.errorbar(data[f"{base}/dem_amplitude"], data[f"{base}/dem_mean"][:, component],
                 yerr=data[f"{base}/dem_std"][:, component], fmt="o", color="k", capsize=3,
                 label="DEM (mean, std over cycles)")
@@ -307,7 +314,8 @@ PREDICTION_ORDER = ("rft", "connection", "ccf")
 
 def campaign_sweep_figures(data, out_dir, fmt="png"):
     """Figs. 5A (x displacement per cycle vs circle amplitude) and 5B (net rotation per cycle vs figure-eight
-    amplitude): DEM points over the RFT curves; one figure per sweep in the data."""
+    amplitude): DEM points over the RFT curves (the comparison law's three predictions; each contrast law's
+    nonlinear RFT dashed, in its own frame); one figure per sweep in the data."""
     paths = []
     labels = sorted({k.split("/")[1] for k in data if k.startswith("sweeps/")})
     for label in labels:

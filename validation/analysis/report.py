@@ -5,7 +5,8 @@ draws the figures from that data (``validation.analysis.figures``), draws for ev
 animation and its path beside nonlinear RFT's (``validation.analysis.swim_views``, into
 ``OUT/comparison/swims/<run key>/``; an animation newer than its run's snapshots.h5 is kept, since it depends on
 the run only), then writes the report, which links the figures and the data files by relative paths (the folder
-can be moved or archived whole). A campaign with convergence-study groups (``<study>.base``, ...) also gets
+can be moved or archived whole). Its "Contrast" section: every run against each law of contrast.csv, and the
+paper's two contrast questions measured (``compare.paper_contrast``). A campaign with convergence-study groups (``<study>.base``, ...) also gets
 ``validation.analysis.convergence``'s tables and figures and a "Convergence" section.
 """
 
@@ -16,7 +17,7 @@ import json
 import os
 from pathlib import Path
 
-from .compare import COMPONENTS, compare_campaign, load_comparison, read_summary_csv
+from .compare import COMPONENTS, PREDICTIONS, compare_campaign, load_comparison, paper_contrast, read_summary_csv
 
 TABLE_COLUMNS = (["index", "label", "status", "gait", "amplitude", "direction", "frequency_hz"]
                  + [f"dem_{c}" for c in COMPONENTS] + [f"rft_{c}" for c in COMPONENTS]
@@ -29,6 +30,63 @@ def _fmt(value: str) -> str:
     except ValueError:
         return value
     return value if value.lstrip("-").isdigit() else f"{x:.4g}"
+
+
+CONTRAST_TABLE = ("run", "law", "DEM x", "RFT x", "conn. x", "CCF x", "DEM θ", "RFT θ", "conn. θ", "CCF θ")
+
+
+def _contrast_table(rows) -> tuple[list[tuple[str, str]], list[list[str]]]:
+    """(law label -> description, table rows) of contrast.csv: one row per run and law label."""
+    laws, table, seen = {}, [], {}
+    for r in rows:
+        laws.setdefault(r["law_label"], r["description"])
+        seen.setdefault((int(r["index"]), r["law_label"]), {})[r["prediction"]] = r
+    for (index, label), preds in seen.items():
+        head = preds[PREDICTIONS[0]]
+        cells = [f"{index}: {head['label']}", label]
+        for c in ("x", "theta"):
+            cells.append(f"{_fmt(head[f'dem_{c}'])} ± {_fmt(head[f'dem_std_{c}'])}")
+            cells += [_fmt(preds[p][c]) if p in preds else "" for p in PREDICTIONS]
+        table.append(cells)
+    return list(laws.items()), table
+
+
+def _contrast_markdown(rows) -> list[str]:
+    if not rows:
+        return []
+    laws, table = _contrast_table(rows)
+    lines = ["## Contrast", "",
+             "Every finished run predicted with each law below (issue 11 item 4), in the run's `rft.frame` (the optimal "
+             "frame is each law's own, and the DEM is moved into it). DEM: mean ± std over the run's cycles; x in BL, "
+             "θ in rad per cycle. Every component and the relative differences: "
+             "[comparison/contrast.csv](comparison/contrast.csv).", ""]
+    lines += [f"- `{label}`: {description}" for label, description in laws] + [""]
+    lines += ["| " + " | ".join(CONTRAST_TABLE) + " |", "|" + "---|" * len(CONTRAST_TABLE)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in table]
+    lines += ["", "### The paper's contrast, measured", "",
+              "The paper (REFERENCE.md section 7): the granular unit circle moves the swimmer about 1.55 times as far "
+              "as the viscous one; the butterfly beats every circle. Here, from the rows above:", ""]
+    lines += [f"- {s}" for s in paper_contrast(rows)["statements"]] + [""]
+    return lines
+
+
+def _contrast_html(rows) -> str:
+    if not rows:
+        return ""
+    esc = html.escape
+    laws, table = _contrast_table(rows)
+    head = "".join(f"<th>{esc(c)}</th>" for c in CONTRAST_TABLE)
+    body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in table)
+    items = "".join(f"<li><code>{esc(lab)}</code>: {esc(d)}</li>" for lab, d in laws)
+    said = "".join(f"<li>{esc(s)}</li>" for s in paper_contrast(rows)["statements"])
+    return (f"<h2>Contrast</h2><p>Every finished run predicted with each law, in the run's rft.frame (DEM: mean ± "
+            f"std over cycles; <a href='comparison/contrast.csv'>contrast.csv</a>).</p><ul>{items}</ul>"
+            f"<table border='1'><tr>{head}</tr>{body}</table><h3>The paper's contrast, measured</h3><ul>{said}</ul>")
+
+
+def _read_contrast(out: Path) -> list[dict]:
+    path = out / "comparison" / "contrast.csv"
+    return read_summary_csv(path) if path.exists() else []
 
 
 def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str:
@@ -46,7 +104,9 @@ def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) ->
         lines.append("| " + " | ".join(_fmt(str(r.get(c, ""))) for c in TABLE_COLUMNS) + " |")
     lines += ["", "Full table (every prediction, relative differences, overlaps, wall times): "
               "[comparison/summary.csv](comparison/summary.csv); trajectories: "
-              "[comparison/comparison.h5](comparison/comparison.h5).", "", "## Figures", ""]
+              "[comparison/comparison.h5](comparison/comparison.h5).", ""]
+    lines += _contrast_markdown(_read_contrast(out))
+    lines += ["## Figures", ""]
     for p in figures:
         rel = os.path.relpath(p, out)
         lines += [f"### {Path(p).stem}", "", f"![{Path(p).stem}]({rel})", ""]
@@ -98,7 +158,7 @@ def _html(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str
             f"<h1>Campaign {esc(manifest['name'])}</h1><p>Comparison law: {esc(str(manifest['law']))}. Units: BL and "
             f"rad per cycle in each run's rft.frame.</p><table border='1'><tr>{head}</tr>{body}</table>"
             f"<p><a href='comparison/summary.csv'>summary.csv</a>, <a href='comparison/comparison.h5'>"
-            f"comparison.h5</a></p>{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(manifest['config'], indent=2))}"
+            f"comparison.h5</a></p>{_contrast_html(_read_contrast(out))}{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(manifest['config'], indent=2))}"
             f"</pre></body></html>")
 
 
@@ -135,7 +195,8 @@ def report_campaign(out_dir) -> dict:
     conv = write_convergence(out, outputs["figure_format"], figures=outputs["figures"])  # None: no study groups
     report = None if outputs["report"] == "none" else write_report(out, figures, outputs["report"], swims,
                                                                    None if conv is None else conv["result"])
-    return {"comparison": result["comparison"], "csv": result["csv"], "figures": [str(p) for p in figures],
+    return {"comparison": result["comparison"], "csv": result["csv"], "contrast": result["contrast"],
+            "figures": [str(p) for p in figures],
             "swims": swims, "report": None if report is None else str(report),
             "convergence": None if conv is None else {k: conv[k] for k in ("csv", "json", "figures")}}
 
