@@ -1,6 +1,7 @@
 """The robot swimming in a small DEM bed (configs/ci_small.toml): signs, turning, exact resume."""
 
 import json
+import math
 from pathlib import Path
 
 import h5py
@@ -82,3 +83,71 @@ def test_swim_refuses_bad_input_before_building_the_bed(tmp_path):
     assert r.returncode == 2
     assert "robot.burial_depth" in r.stderr or "gait.frequency" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "x").exists()
+
+
+# ------------------------------------------------------------------ the free surface over the robot (issue 11 item 6)
+def _heave_bed(d=0.006, size=(0.60, 0.30), z0=0.05):
+    """One layer of spheres of diameter d on a square lattice of spacing d, centres at z0, over the footprint."""
+    x, y = np.meshgrid(np.arange(0.5, size[0] / d) * d, np.arange(0.5, size[1] / d) * d, indexing="ij")
+    pos = np.stack([x.ravel(), y.ravel(), np.full(x.size, z0)], axis=1)
+    return pos, np.full(x.size, 0.5 * d)
+
+
+def _heave_links(heading=math.radians(30.0)):
+    """Three paper links (14.7 x 2.8 x 5.4 cm), the middle one turned by ``heading``, tops 5 mm below z0."""
+    half = np.tile([0.0735, 0.014, 0.027], (3, 1))
+    c, s = math.cos(heading), math.sin(heading)
+    rot = np.stack([np.eye(3), np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), np.eye(3)])
+    centres = np.array([[0.12, 0.15, 0.018], [0.30, 0.15, 0.018], [0.48, 0.15, 0.018]])  # 3.3 cm gaps
+    return centres, rot, half
+
+
+def test_surface_heave_is_zero_on_a_flat_bed():
+    from validation.runs.swim import surface_heave
+    pos, rad = _heave_bed()
+    centres, rot, half = _heave_links()
+    h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 0.012, 0.02, 0.012)
+    assert h["far_field_surface"] == pytest.approx(0.053, abs=1e-15) and h["n_far_columns"] > 0
+    assert h["heave_mean"] == pytest.approx(0.0, abs=1e-15) and h["heave_max"] == pytest.approx(0.0, abs=1e-15)
+    # cover: the surface 0.053 over link tops at 0.018 + 0.027 = 0.045
+    np.testing.assert_allclose(h["per_link"]["cover_mean"], 0.008, atol=1e-15)
+    assert all(n > 0 for n in h["per_link"]["columns"])
+
+
+def test_surface_heave_finds_a_known_bump_over_the_turned_link():
+    """Spheres over the middle link's footprint (turned 30 deg, grown by one diameter so that every column whose
+    centre is over the link holds one) are raised by 4 mm: heave 4 mm over that link exactly, 0 over the others
+    (they are off the bump), the far field untouched. An unrotated footprint would take in unraised columns."""
+    from validation.runs.swim import surface_heave
+    d, bump = 0.006, 0.004
+    pos, rad = _heave_bed(d)
+    centres, rot, half = _heave_links()
+    local = (pos[:, :2] - centres[1, :2]) @ rot[1][:2, :2]
+    raised = (np.abs(local[:, 0]) <= half[1, 0] + d) & (np.abs(local[:, 1]) <= half[1, 1] + d)
+    pos[raised, 2] += bump
+    h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 2 * d, 0.03, 2 * d)
+    assert h["far_field_surface"] == pytest.approx(0.053, abs=1e-15)
+    assert h["per_link"]["heave_mean"][1] == pytest.approx(bump, abs=1e-15)
+    assert h["per_link"]["heave_max"][1] == pytest.approx(bump, abs=1e-15)
+    assert h["per_link"]["cover_mean"][1] == pytest.approx(0.008 + bump, abs=1e-15)
+    for j in (0, 2):  # the outer links' columns are not over the bump
+        assert h["per_link"]["heave_mean"][j] == pytest.approx(0.0, abs=1e-15)
+    n_mid = h["per_link"]["columns"][1]
+    n_all = sum(h["per_link"]["columns"])
+    assert h["heave_mean"] == pytest.approx(bump * n_mid / n_all, rel=1e-9)   # columns do not overlap here
+    # the columns whose centre is over the middle link: about its area / column area
+    assert abs(n_mid - 4 * half[1, 0] * half[1, 1] / (2 * d) ** 2) < 0.25 * n_mid
+
+
+def test_surface_heave_summary_reads_a_state_and_names_its_units():
+    from validation.runs.swim import surface_heave_summary
+    cfg = load_config(None, {"bed": {"length": 0.60, "width": 0.30}, "particles": {"diameter": 0.006}})
+    pos, rad = _heave_bed()
+    centres, rot, half = _heave_links(0.0)
+    state = {"position": pos, "radius": rad, "body_position": centres, "body_rotation": rot,
+             "body_half_extents": half}
+    h = surface_heave_summary(cfg, state, 0.052)
+    assert h["units"] == "m" and h["column"] == pytest.approx(0.012)
+    assert h["far_field_change"] == pytest.approx(0.001, abs=1e-15) and h["heave_mean"] == pytest.approx(0, abs=1e-15)
+    assert h["far_margin"] == pytest.approx(cfg.robot.burial_depth + cfg.robot.link_height)
+    json.dumps(h)

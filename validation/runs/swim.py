@@ -24,7 +24,9 @@ or on a choice of comparison (``rft.frame``) are computed by ``validation.analys
 law, so they can change without rerunning the DEM (the run digest leaves [rft] out). Results (``summary.json``
 and ``swim.h5`` in the run directory): the net displacement of each cycle, from that cycle's starting
 middle-link frame, in body lengths and radians (directly comparable with ``sandswim predict --frame middle``);
-their mean; the inertial number; the mean and largest particle overlaps.
+their mean; the inertial number; the mean and largest particle overlaps; ``vertical`` (height and vertical forces);
+``surface_heave`` (``surface_heave``: the free surface over each link at the end of the run against the far-field
+surface, from the final particle state; an output, not in the run digest).
 """
 
 from __future__ import annotations
@@ -360,6 +362,7 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
     if sim.step < schedule.total_steps:
         return {"finished": False, "step": sim.step, "total_steps": schedule.total_steps}
     summary = analyse(cfg, schedule, coupling, setup_info)
+    summary["surface_heave"] = surface_heave_summary(cfg, state.to_numpy(), setup_info.get("surface_height"))
     summary.update({"config_digest": digest, "wall_time_s_this_call": wallclock.perf_counter() - t0,
                     "finished": True})
     write_swim_h5(out / "swim.h5", cfg, coupling, summary)
@@ -414,6 +417,89 @@ def analyse(cfg, schedule, coupling, setup_info) -> dict:
     result.update({"dt": schedule.dt, "steps": schedule.total_steps, "steps_per_cycle": schedule.steps_per_cycle,
                    "ramp_steps": schedule.ramp_steps, **setup_info})
     return result
+
+
+#: columns of the heave measure, in particle diameters: the settled bed's own surface rule (``dem.bed.surface_height``:
+#: the highest sphere top in 2d x 2d columns), so the far-field surface compares with the bed's initial one
+HEAVE_COLUMN_DIAMETERS = 2.0
+#: columns this many diameters from a side wall are left out of the far field (wall layering)
+HEAVE_WALL_DIAMETERS = 2.0
+
+
+def surface_heave(position, radius, link_centres, link_rotations, half_extents, footprint, column: float,
+                  far_margin: float, wall_margin: float) -> dict:
+    """The free surface over each link against the far field, from one particle state (numpy, no kernels).
+
+    The footprint [0, footprint[0]] x [0, footprint[1]] is cut into square columns of side ``column``; a column's
+    surface is its highest sphere top max(z + r) (``dem.bed.surface_height``'s rule). A column belongs to link j
+    when its centre lies in the link's horizontal footprint (|a| <= hx, |b| <= hy on the link's own horizontal axes
+    a, b); the far field is every column whose centre is more than ``far_margin`` from every link's footprint and at
+    least ``wall_margin`` from the side walls. Heave = column surface - median far-field surface [m] (mean and max per
+    link, and the mean over every column above the robot); cover = mean column surface over a link - the link's
+    top (centre z + hz) [m]. Empty columns are ignored; no far-field column gives far_field_surface None.
+    position (N, 3), radius (N,), link_centres (B, 3), link_rotations (B, 3, 3), half_extents (B, 3) [m]."""
+    position, radius = np.asarray(position, float), np.asarray(radius, float)
+    centres, rotations = np.asarray(link_centres, float), np.asarray(link_rotations, float)
+    half = np.asarray(half_extents, float)
+    nx, ny = (max(1, int(math.ceil(footprint[i] / column - 1e-9))) for i in (0, 1))
+    ix = np.clip(np.floor(position[:, 0] / column).astype(int), 0, nx - 1)
+    iy = np.clip(np.floor(position[:, 1] / column).astype(int), 0, ny - 1)
+    tops = np.full(nx * ny, -np.inf)
+    np.maximum.at(tops, ix * ny + iy, position[:, 2] + radius)
+    gx, gy = np.meshgrid((np.arange(nx) + 0.5) * column, (np.arange(ny) + 0.5) * column, indexing="ij")
+    xy = np.stack([gx.ravel(), gy.ravel(), np.zeros(nx * ny)], axis=1)           # column centres (nx ny, 3)
+    local = np.einsum("bji,bcj->bci", rotations, xy[None] - np.c_[centres[:, :2], np.zeros(len(centres))][:, None])
+    out_a = np.maximum(np.abs(local[..., 0]) - half[:, None, 0], 0.0)
+    out_b = np.maximum(np.abs(local[..., 1]) - half[:, None, 1], 0.0)
+    over = (out_a == 0) & (out_b == 0) & np.isfinite(tops)[None]               # (B, columns)
+    distance = np.hypot(out_a, out_b).min(axis=0)
+    inside = ((xy[:, 0] >= wall_margin) & (xy[:, 0] <= footprint[0] - wall_margin)
+              & (xy[:, 1] >= wall_margin) & (xy[:, 1] <= footprint[1] - wall_margin))
+    far = (distance > far_margin) & inside & np.isfinite(tops)
+    far_surface = float(np.median(tops[far])) if far.any() else None
+    link_top = centres[:, 2] + half[:, 2]
+    per_link = {"surface_mean": [], "surface_max": [], "cover_mean": [], "columns": []}
+    for j in range(len(centres)):
+        t = tops[over[j]]
+        per_link["columns"].append(int(t.size))
+        per_link["surface_mean"].append(float(t.mean()) if t.size else None)
+        per_link["surface_max"].append(float(t.max()) if t.size else None)
+        per_link["cover_mean"].append(float(t.mean() - link_top[j]) if t.size else None)
+    robot = tops[over.any(axis=0)]
+
+    def minus(x, ref):
+        return None if x is None or ref is None else float(x - ref)
+
+    per_link["heave_mean"] = [minus(x, far_surface) for x in per_link["surface_mean"]]
+    per_link["heave_max"] = [minus(x, far_surface) for x in per_link["surface_max"]]
+    return {"far_field_surface": far_surface, "n_far_columns": int(far.sum()),
+            "heave_mean": minus(float(robot.mean()) if robot.size else None, far_surface),
+            "heave_max": minus(float(robot.max()) if robot.size else None, far_surface), "per_link": per_link}
+
+
+def surface_heave_summary(cfg, state: dict, initial_surface) -> dict:
+    """summary.json ``surface_heave``: ``surface_heave`` of the final particle state (``State.to_numpy()``) for the
+    config's robot (the first three bodies: back, middle, front), with column 2 d, far field more than
+    burial_depth + link_height (the link's bottom depth: a 45 degree spread) from every link, walls 2 d; beside it
+    the settled bed's surface before burial (same rule, every column) and the nominal cover burial_depth."""
+    d, r, b = cfg.particles.diameter, cfg.robot, cfg.bed
+    far_margin = r.burial_depth + r.link_height
+    out = surface_heave(state["position"], state["radius"], state["body_position"][:3], state["body_rotation"][:3],
+                        state["body_half_extents"][:3], (b.length, b.width), HEAVE_COLUMN_DIAMETERS * d, far_margin,
+                        HEAVE_WALL_DIAMETERS * d)
+    initial = None if initial_surface is None else float(initial_surface)
+    far = out["far_field_surface"]
+    out.update({"initial_surface": initial,
+                "far_field_change": None if far is None or initial is None else far - initial,
+                "cover_nominal": float(r.burial_depth), "column": HEAVE_COLUMN_DIAMETERS * d,
+                "far_margin": far_margin, "wall_margin": HEAVE_WALL_DIAMETERS * d,
+                "definition": "column surface = highest sphere top in square columns of side `column`; heave = "
+                              "column surface over a link - median far-field column surface (columns more than "
+                              "far_margin from every link, wall_margin from the walls); cover = mean column "
+                              "surface over a link - that link's top; per_link back, middle, front; at the end "
+                              "of the run",
+                "units": "m"})
+    return out
 
 
 def write_swim_h5(path: Path, cfg, coupling, summary):
