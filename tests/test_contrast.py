@@ -236,3 +236,41 @@ def test_contrast_law_files_resolve_beside_the_config(tmp_path):
     assert c.campaign.prediction.contrast == (str((tmp_path / "viscous_x7.json").resolve()), "glass-3mm")
     assert load_campaign(overrides=parse_overrides(['campaign.name="x"'])).campaign.prediction.contrast == \
         ("plastic-6mm", "viscous")
+
+
+def v2_drag(cfg, out_dir, cache=True, progress=True):
+    """A calibration stand-in that writes a sandswim-law/2 law with end faces (as the two-length drag does)."""
+    law_files(Path(out_dir))
+    shutil.copy(Path(out_dir) / "faces.json", Path(out_dir) / "drag_law_v2.json")
+    return {"fake": True}
+
+
+def test_a_calibrated_v2_law_gets_its_side_law_and_regenerates_after_a_move(tmp_path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "cal.toml"
+    cfg.write_text('[campaign]\nname = "cal"\nlaw = "calibrate"\n' + FAST.replace(', "viscous_x7.json"', "")
+                   + '[[campaign.groups]]\nname = "cw"\n')
+    out = tmp_path / "cal"
+    result = run_campaign(load_campaign(cfg), out, run_function=campaign_fakes.kinematic_run,
+                          calibration_function=v2_drag, progress=False, source="cal.toml")
+    assert result["law"].endswith("drag_law_v2.json")
+    rows, by = table(out)
+    assert [r["law_label"] for r in rows[::3]] == ["campaign", "campaign_side_only", "plastic-6mm", "viscous"]
+    law_source = by[0, "campaign_side_only", "rft"]["law_source"]
+    assert law_source.startswith("calibration/") and law_source.endswith("drag_law_v2.json")  # inside the folder
+    before = (out / "comparison" / "contrast.csv").read_text()
+    dest = tmp_path / "elsewhere" / "cal"
+    keep = ["campaign.json", "runs/*/summary.json", "runs/*/config.json", "runs/*/swim.h5",
+            "calibration/*/drag_law_v2.json"]
+    for pattern in keep:
+        for path in out.glob(pattern):
+            (dest / path.relative_to(out)).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, dest / path.relative_to(out))
+    shutil.rmtree(out)
+    r = subprocess.run([sys.executable, "-m", "validation.cli", "campaign", "report", str(dest)],
+                       capture_output=True, text=True, timeout=300, cwd=dest.parent)
+    assert r.returncode == 0, r.stderr
+    assert (dest / "comparison" / "contrast.csv").read_text() == before
+    assert "`campaign_side_only`" in (dest / "report.md").read_text()
