@@ -298,8 +298,8 @@ def _sweep_axes(data, label, component, ax, ylabel):
     for law, colour in zip(others, _CONTRAST_COLOURS):  # contrast laws: nonlinear RFT only, dashed, in their frames
         c_amp = data[f"{base}/contrast/{law}/amplitude"]
         if len(c_amp):
-            ax.plot(c_amp, data[f"{base}/contrast/{law}/rft"][:, component], ls=(0, (5, 2)), lw=1.0,
-                    color=colour, label=f"{law}: nonlinear RFT")
+            ax.plot(c_amp, data[f"{base}/contrast/{law}/rft"][:, component], ls=(0, (7, 2, 1, 2)), lw=1.1,
+                    color=colour, label=f"contrast {law}: nonlinear RFT")
     ax.errorbar(data[f"{base}/dem_amplitude"], data[f"{base}/dem_mean"][:, component],
                 yerr=data[f"{base}/dem_std"][:, component], fmt="o", color="k", capsize=3,
                 label="DEM (mean, std over cycles)")
