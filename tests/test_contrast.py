@@ -15,7 +15,7 @@ import pytest
 
 import campaign_fakes
 from rft_model.laws import preset
-from validation.analysis.compare import (CONTRAST_COLUMNS, SUMMARY_COLUMNS, paper_contrast, read_summary_csv)
+from validation.analysis.compare import CONTRAST_COLUMNS, SUMMARY_COLUMNS, paper_contrast, read_summary_csv
 from validation.campaign import run_campaign
 from validation.config import ConfigError, load_campaign, parse_overrides
 
@@ -95,7 +95,7 @@ def net(row):
 
 
 def test_one_row_per_run_label_and_prediction(contrast_campaign):
-    tmp, c, out, result = contrast_campaign
+    _, c, out, _ = contrast_campaign
     rows, by = table(out)
     assert list(rows[0]) == CONTRAST_COLUMNS and len(rows) == len(c.runs()) * len(LABELS) * 3
     assert list(dict.fromkeys(r["law_label"] for r in rows)) == LABELS
@@ -115,8 +115,8 @@ def test_one_row_per_run_label_and_prediction(contrast_campaign):
 
 
 def test_viscous_prediction_is_the_closed_form_and_scale_free(contrast_campaign):
-    tmp, c, out, result = contrast_campaign
-    rows, by = table(out)
+    _, c, out, _ = contrast_campaign
+    _, by = table(out)
     ccw = next(r.index for r in c.runs() if r.group == "ccw")
     for p in ("rft", "connection"):  # the viscous connection is exact: both are the loop integral
         assert net(by[ccw, "viscous", p]) == pytest.approx(VISCOUS_CCW_UNIT_CIRCLE, abs=2e-4)
@@ -128,8 +128,8 @@ def test_viscous_prediction_is_the_closed_form_and_scale_free(contrast_campaign)
 def test_clockwise_is_the_mirror_image_of_counter_clockwise(contrast_campaign):
     # swapping alpha1 and alpha2 (cw = swapped ccw, started at the swapped point) is the body reflected
     # front-to-back: (x, y, theta) -> (-x, y, -theta) in the middle-link frame, for every reflection-symmetric law
-    tmp, c, out, result = contrast_campaign
-    rows, by = table(out)
+    _, c, out, _ = contrast_campaign
+    _, by = table(out)
     cw, ccw = (next(r.index for r in c.runs() if r.group == g) for g in ("cw", "ccw"))
     for lab in LABELS:
         for p in ("rft", "connection", "ccf"):
@@ -141,15 +141,15 @@ def test_clockwise_is_the_mirror_image_of_counter_clockwise(contrast_campaign):
 
 
 def test_the_side_law_alone_is_the_side_law_file_itself(contrast_campaign, tmp_path):
-    tmp, c, out, result = contrast_campaign
-    rows, by = table(out)
+    tmp, _, out, _ = contrast_campaign
+    _, by = table(out)
     for i in range(3):
         faces, side = net(by[i, "campaign", "rft"]), net(by[i, "campaign_side_only", "rft"])
         assert np.abs(faces - side).max() > 1e-3  # the end faces matter
     # the same campaign compared with the side law file directly: no run reruns, its campaign rows are the side's
     again = tmp_path / "again"
     shutil.copytree(out, again)
-    c2, result2 = run(tmp, "side.json", again)
+    _, result2 = run(tmp, "side.json", again)
     assert all(o["status"] == "skipped" for o in result2["runs"])
     rows2, by2 = table(again)
     assert {r["law_label"] for r in rows2} == {"campaign", "plastic-6mm", "viscous", "viscous_x7"}  # no faces
@@ -159,8 +159,8 @@ def test_the_side_law_alone_is_the_side_law_file_itself(contrast_campaign, tmp_p
 
 
 def test_comparison_h5_holds_the_contrast_with_units(contrast_campaign):
-    tmp, c, out, result = contrast_campaign
-    rows, by = table(out)
+    _, c, out, _ = contrast_campaign
+    _, by = table(out)
     run0 = c.runs()[0]
     with h5py.File(out / "comparison" / "comparison.h5") as f:
         for lab in LABELS:
@@ -174,7 +174,7 @@ def test_comparison_h5_holds_the_contrast_with_units(contrast_campaign):
 
 
 def test_the_report_has_the_contrast_and_the_measured_paper_answers(contrast_campaign):
-    tmp, c, out, result = contrast_campaign
+    out = contrast_campaign[2]
     report = (out / "report.md").read_text()
     assert "## Contrast" in report and "### The paper's contrast, measured" in report
     assert "Unit circle, run 0 (cw: cw circle, middle frame)" in report and "Butterfly, run 2" in report
@@ -192,7 +192,9 @@ def rows_for(index, gait, amplitude, direction, x_by_label, dem_x, dem_std=0.001
 
 
 def test_paper_contrast_answers_from_rows():
-    laws = lambda g, v: {"campaign": ("with_end_faces", g), "viscous": ("viscous", v)}  # noqa: E731
+    def laws(granular, viscous):
+        return {"campaign": ("with_end_faces", granular), "viscous": ("viscous", viscous)}
+
     rows = (rows_for(0, "circle", 1.0, "cw", laws((0.08, 0.09, 0.07), (0.05, 0.05, 0.04)), dem_x=0.062)
             + rows_for(1, "circle", 1.5, "cw", laws((0.10, 0.11, 0.10), (0.06, 0.06, 0.06)), dem_x=0.07)
             + rows_for(2, "circle", 1.0, "ccw", laws((-0.2, -0.2, -0.2), (-0.05, -0.05, -0.04)), dem_x=-0.3)
