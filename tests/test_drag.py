@@ -216,3 +216,143 @@ def test_small_config_drag_law_shape(taichi_runtime, tmp_path):
     assert s["F_perp_90_over_F_par_0"] > 1.2
     assert s["F_perp_45_over_F_perp_90"] > 0.7
     assert s["fit"]["r2"]["combined"] > 0.9
+
+
+# --------------------------------------------------------------- the return pass through the wake (issue 11 item 6)
+def test_return_record_signs_closed_form():
+    """A constant world force pushing along +U opposes the return motion (-U): every component comes out positive,
+    F_par = c cos psi, F_perp = c sin psi, with no error and no drift; faces as the same sums."""
+    from validation.runs.drag import drag_direction, motion_components, return_record
+    cfg = load_config(CONFIGS / "drag_ci.toml")
+    psi, c, lift = math.radians(30.0), 2.5, 0.7
+    n = 240
+    t = np.arange(1, n + 1) * 1e-3
+    force = np.tile(c * drag_direction(psi) + [0.0, 0.0, lift], (n, 1))
+    faces = np.zeros((n, 6, 3))
+    faces[:, 1] = 0.25 * force            # the +x end face
+    faces[:, 3] = 0.75 * force            # the +y side
+    rec = return_record({"time": t, "travelled": 0.1 * t, "force": force, "face_force": faces}, cfg.drag)
+    np.testing.assert_allclose(rec["ret_mean"], [c * math.cos(psi), c * math.sin(psi), lift], rtol=1e-12)
+    np.testing.assert_allclose(rec["ret_se"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(rec["ret_drift"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(rec["ret_group_mean"], [0.75 * force[0], 0.25 * force[0]], rtol=1e-12)
+    # the first pass's convention is the opposite one: the same force would be a negative (pushing) drag there
+    np.testing.assert_allclose(motion_components(force[0]), [-c * math.cos(psi), -c * math.sin(psi), lift])
+
+
+def _with_wake(measured, factors=(0.5, 0.8, 1.2), face_factor=0.8):
+    """The fake drag plus a return pass whose components are ``factors`` x the first's (sign-corrected), and whose
+    long and end faces carry ``face_factor`` x the first pass's (world forces of the opposite motion)."""
+    first = np.stack([measured["mean"][c] for c in ("F_par", "F_perp", "F_lift")], axis=-1)
+    g = measured["faces"]["group_mean"]                        # (K, S, A, 2, 3) world, first pass
+    mirrored = face_factor * np.stack([-g[..., 0], -g[..., 1], g[..., 2]], axis=-1)  # opposes the return
+    return {**measured, "wake": {"mean": first * np.asarray(factors), "se": np.full(first.shape, 1e-4),
+                                 "drift": np.zeros(first.shape), "group_mean": mirrored,
+                                 "group_se": np.full(g.shape, 1e-4)}}
+
+
+def test_wake_analysis_ratios_and_files(tmp_path):
+    """Known return / first ratios come back per component and for the horizontal magnitude (closed form); the
+    face split of the return is the first's x face_factor; with the option off every other output is the same."""
+    from test_drag_faces import fake_measured
+    from validation.runs.drag import analyse_and_write, read_drag
+    cfg = load_config(CONFIGS / "drag_ci_small_link.toml", {"drag": {"angles_deg": [0.0, 30.0, 60.0, 90.0]}})
+    measured = fake_measured(cfg)
+    for name in ("off", "on"):
+        (tmp_path / name).mkdir()
+    off = analyse_and_write(cfg, tmp_path / "off", {**measured, "wake": None})
+    on = analyse_and_write(cfg, tmp_path / "on", _with_wake(measured))
+    w = on["wake"]
+    assert w["return_pass"] and w["faces"] and len(w["cases"]) == 4 * len(cfg.drag.speeds) * len(cfg.drag.lengths_in_links)
+    for case in w["cases"]:
+        r = case["return_over_first"]
+        for c, factor in (("F_par", 0.5), ("F_perp", 0.8), ("F_lift", 1.2)):
+            if case["first"][c] == 0:  # F_perp at psi = 0: no ratio
+                assert math.isnan(r[c])
+            else:
+                assert r[c] == pytest.approx(factor, rel=1e-12)
+        a, b = case["first"]["F_par"], case["first"]["F_perp"]
+        assert r["horizontal"] == pytest.approx(math.hypot(0.5 * a, 0.8 * b) / math.hypot(a, b), rel=1e-12)
+        for part in ("long", "end"):
+            for c in ("F_par", "F_perp", "F_lift"):
+                assert case["faces"][f"{part}_return"][c] == pytest.approx(0.8 * case["faces"][f"{part}_first"][c],
+                                                                           rel=1e-12, abs=1e-12)
+    assert w["ratio_horizontal_min"] <= w["ratio_horizontal_mean"] <= w["ratio_horizontal_max"]
+    data = read_drag(tmp_path / "on" / "drag.h5")
+    shape = (len(cfg.drag.lengths_in_links), len(cfg.drag.speeds), 4)
+    assert data["wake"]["F_perp"].shape == shape and data["wake"]["ratio_horizontal"].shape == shape
+    with h5py.File(tmp_path / "on" / "drag.h5") as h5:
+        assert h5["wake/F_par"].attrs["units"].startswith("N") and h5["wake/ratio_F_par"].attrs["units"][0] == "1"
+        assert "opposing" in h5["wake"].attrs["conventions"]
+    assert (tmp_path / "on" / "drag_wake.png").stat().st_size > 0
+    assert "wake" not in read_drag(tmp_path / "off" / "drag.h5") and not (tmp_path / "off" / "drag_wake.png").exists()
+    # the first pass's analysis does not see the return pass
+    strip = {k: v for k, v in on.items() if k not in ("wake", "files")}
+    same = {k: v for k, v in off.items() if k != "files"}
+    assert json.dumps(strip, sort_keys=True) == json.dumps(same, sort_keys=True) and "wake" not in off  # NaN-safe
+
+
+def test_return_pass_key_and_drag_digest():
+    import dem.version
+    from validation.config import ConfigError
+    with pytest.raises(ConfigError, match="drag.return_pass"):
+        load_config(None, {"drag": {"return_pass": "yes"}})
+    with pytest.raises(ConfigError, match="drag.return_pass"):
+        load_config(None, {"drag": {"return_pass": 1}})
+    base = load_config(CONFIGS / "drag_ci.toml")
+    off = load_config(CONFIGS / "drag_ci.toml", {"drag": {"return_pass": False}})
+    on = load_config(CONFIGS / "drag_ci.toml", {"drag": {"return_pass": True}})
+    assert off.drag_digest() == base.drag_digest() != on.drag_digest()
+    assert on.digest() == base.digest()  # a swim does not drag
+    if dem.version.ENGINE_VERSION == "4":  # the digests of this engine before the key existed (commit e915e18)
+        assert base.drag_digest() == "c5584305c2902791"
+        assert load_config(CONFIGS / "drag_ci_small_link.toml").drag_digest() == "41203a0b34e48b34"
+
+
+@pytest.fixture(scope="module")
+def wake_drags(taichi_runtime, tmp_path_factory):
+    """One short drag across the link (psi = 90 deg, 1 cm) in the CI bed, with and without the return pass."""
+    from validation.runs.drag import run_drag
+    out = tmp_path_factory.mktemp("wake")
+    drag = {"angles_deg": [90.0], "travel": 0.01}
+    runs = {}
+    for name, extra in (("off", {}), ("on", {"return_pass": True})):
+        cfg = load_config(CONFIGS / "drag_ci.toml", {"drag": {**drag, **extra}})
+        runs[name] = (cfg, run_drag(cfg, out / name, cache=True, progress=False), out / name / "drag.h5")
+    return runs
+
+
+def test_return_pass_leaves_the_first_pass_bitwise_unchanged(wake_drags):
+    (cfg_off, off, h5_off), (cfg_on, on, h5_on) = wake_drags["off"], wake_drags["on"]
+    assert "wake" not in off and "wake" in on
+    assert off["config_digest"] == cfg_off.drag_digest() == load_config(
+        CONFIGS / "drag_ci.toml", {"drag": {"angles_deg": [90.0], "travel": 0.01}}).drag_digest()
+    assert on["config_digest"] != off["config_digest"]
+    with h5py.File(h5_off) as a, h5py.File(h5_on) as b:
+        for name in ("F_par", "F_perp", "F_lift", "se_F_par", "se_F_perp", "se_F_lift", "drift_F_perp",
+                     "law_F_perp", "series/L0_U0_A0/force"):
+            assert np.array_equal(a[name][()], b[name][()]), name
+        if "faces" in a:
+            assert np.array_equal(a["faces/face_force"][()], b["faces/face_force"][()])
+        assert "wake" not in a and "return_force" not in a["series/L0_U0_A0"]
+
+
+def test_return_pass_force_opposes_the_return_motion(wake_drags):
+    """Independent of the sign convention: the raw world force of the return's steady window, dotted with the
+    return velocity -U e, is negative (the bed resists), and the reported F_perp is that force's magnitude along
+    -e (both passes' drags positive)."""
+    from validation.runs.drag import drag_direction
+    cfg, on, h5_on = wake_drags["on"]
+    case = on["wake"]["cases"][0]
+    with h5py.File(h5_on) as h5:
+        ser = h5["series/L0_U0_A0"]
+        force, travelled = ser["return_force"][()], ser["return_travelled"][()]
+        assert np.isclose(travelled[-1], cfg.drag.travel, rtol=0.05)
+        window = force[travelled >= cfg.drag.steady_start * cfg.drag.travel]
+        along_return = window @ -drag_direction(math.pi / 2)
+        assert along_return.mean() < 0
+        assert case["return"]["F_perp"] > 0 and case["first"]["F_perp"] > 0
+        assert case["return"]["F_perp"] == pytest.approx(-along_return.mean(), rel=0.1)
+        np.testing.assert_array_equal(h5["wake/first_F_perp"][()], h5["F_perp"][()])
+    assert case["first"]["F_perp"] == on["per_speed"][0]["F_perp_90"] * cfg.robot.link_length
+    assert 0 < case["return_over_first"]["horizontal"] < 5
