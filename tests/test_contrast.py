@@ -276,3 +276,17 @@ def test_a_calibrated_v2_law_gets_its_side_law_and_regenerates_after_a_move(tmp_
     assert r.returncode == 0, r.stderr
     assert (dest / "comparison" / "contrast.csv").read_text() == before
     assert "`campaign_side_only`" in (dest / "report.md").read_text()
+
+
+def test_a_contrast_law_file_that_is_gone_is_named_before_any_comparison(contrast_campaign, tmp_path):
+    from validation.analysis.compare import compare_campaign
+
+    out = tmp_path / "moved"
+    shutil.copytree(contrast_campaign[2], out)
+    manifest = json.loads((out / "campaign.json").read_text())
+    manifest["config"]["campaign"]["prediction"]["contrast"] = ["viscous", str(tmp_path / "gone.json")]
+    (out / "campaign.json").write_text(json.dumps(manifest))
+    (out / "comparison" / "contrast.csv").unlink()
+    with pytest.raises(ValueError, match=r"campaign.prediction.contrast.1 .*gone.json"):
+        compare_campaign(out)
+    assert not (out / "comparison" / "contrast.csv").exists()

@@ -124,6 +124,14 @@ def _law_name(law: str) -> str:
     return law if law in PRESET_NAMES else Path(law).stem
 
 
+def _loaded(source: str, what: str):
+    from rft_model.laws import LawError, load_law
+    try:
+        return load_law(source)
+    except LawError as err:
+        raise ValueError(f"{what}: {err}") from None
+
+
 def _law_file_name(law: str) -> str:
     from rft_model.laws import PRESET_NAMES
     return f"preset {law}" if law in PRESET_NAMES else f"law file {Path(law).name}"
@@ -132,15 +140,7 @@ def _law_file_name(law: str) -> str:
 def contrast_laws(run_law: str, contrast=()) -> list[dict]:
     """The laws a run is predicted with (module docstring): [{label, source, side_only, kind, description}], the
     comparison law first. A law file that is gone is a ValueError naming it."""
-    from rft_model.laws import LawError, load_law
-
-    def loaded(source, what):
-        try:
-            return load_law(source)
-        except LawError as err:
-            raise ValueError(f"{what}: {err}") from None
-
-    main = loaded(run_law, "the comparison law")
+    main = _loaded(run_law, "the comparison law")
     side = side_law(main)
     faces = ", with its end faces (side law + end faces)" if side is not None else ""
     out = [{"label": CAMPAIGN_LABEL, "source": run_law, "side_only": False, "kind": main.kind,
@@ -153,7 +153,7 @@ def contrast_laws(run_law: str, contrast=()) -> list[dict]:
     for i, source in enumerate(contrast):
         if source == run_law:
             continue
-        law = loaded(source, f"campaign.prediction.contrast.{i}")
+        law = _loaded(source, f"campaign.prediction.contrast.{i}")
         label = _law_name(source)
         while label in labels:
             label = f"{label}_{i}"
@@ -280,6 +280,8 @@ def compare_campaign(out_dir, progress=False) -> dict:
     pc = manifest["config"]["campaign"]["prediction"]
     predictors = Predictors(pc["grid"], pc["directions"], pc["steps"])
     contrast = _contrast_of(manifest)
+    for i, source in enumerate(contrast):  # a contrast law file that is gone: an error now, not after some runs
+        _loaded(source, f"campaign.prediction.contrast.{i} (in {out / 'campaign.json'})")
     expanded, keys = campaign_run_configs(manifest), run_keys(manifest)
     cdir = out / "comparison"
     cdir.mkdir(parents=True, exist_ok=True)
