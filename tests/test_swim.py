@@ -108,9 +108,10 @@ def test_surface_heave_is_zero_on_a_flat_bed():
     centres, rot, half = _heave_links()
     h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 0.012, 0.02, 0.012)
     assert h["far_field_surface"] == pytest.approx(0.053, abs=1e-15) and h["n_far_columns"] > 0
-    assert h["heave_mean"] == pytest.approx(0.0, abs=1e-15) and h["heave_max"] == pytest.approx(0.0, abs=1e-15)
+    assert h["heave_median"] == pytest.approx(0.0, abs=1e-15) and h["heave_max"] == pytest.approx(0.0, abs=1e-15)
+    assert h["reference"] == "far_field" and h["reference_surface"] == h["far_field_surface"]
     # cover: the surface 0.053 over link tops at 0.018 + 0.027 = 0.045
-    np.testing.assert_allclose(h["per_link"]["cover_mean"], 0.008, atol=1e-15)
+    np.testing.assert_allclose(h["per_link"]["cover_median"], 0.008, atol=1e-15)
     assert all(n > 0 for n in h["per_link"]["columns"])
 
 
@@ -127,14 +128,15 @@ def test_surface_heave_finds_a_known_bump_over_the_turned_link():
     pos[raised, 2] += bump
     h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 2 * d, 0.03, 2 * d)
     assert h["far_field_surface"] == pytest.approx(0.053, abs=1e-15)
-    assert h["per_link"]["heave_mean"][1] == pytest.approx(bump, abs=1e-15)
+    assert h["per_link"]["heave_median"][1] == pytest.approx(bump, abs=1e-15)
     assert h["per_link"]["heave_max"][1] == pytest.approx(bump, abs=1e-15)
-    assert h["per_link"]["cover_mean"][1] == pytest.approx(0.008 + bump, abs=1e-15)
+    assert h["per_link"]["cover_median"][1] == pytest.approx(0.008 + bump, abs=1e-15)
     for j in (0, 2):  # the outer links' columns are not over the bump
-        assert h["per_link"]["heave_mean"][j] == pytest.approx(0.0, abs=1e-15)
+        assert h["per_link"]["heave_median"][j] == pytest.approx(0.0, abs=1e-15)
+        assert h["per_link"]["heave_max"][j] == pytest.approx(0.0, abs=1e-15)
     n_mid = h["per_link"]["columns"][1]
-    n_all = sum(h["per_link"]["columns"])
-    assert h["heave_mean"] == pytest.approx(bump * n_mid / n_all, rel=1e-9)   # columns do not overlap here
+    assert h["heave_max"] == pytest.approx(bump, abs=1e-15)
+    assert h["heave_median"] == pytest.approx(0.0, abs=1e-15)  # a third of the robot's columns are raised
     # the columns whose centre is over the middle link: about its area / column area
     assert abs(n_mid - 4 * half[1, 0] * half[1, 1] / (2 * d) ** 2) < 0.25 * n_mid
 
@@ -148,6 +150,23 @@ def test_surface_heave_summary_reads_a_state_and_names_its_units():
              "body_half_extents": half}
     h = surface_heave_summary(cfg, state, 0.052)
     assert h["units"] == "m" and h["column"] == pytest.approx(0.012)
-    assert h["far_field_change"] == pytest.approx(0.001, abs=1e-15) and h["heave_mean"] == pytest.approx(0, abs=1e-15)
+    assert h["far_field_change"] == pytest.approx(0.001, abs=1e-15) and h["heave_median"] == pytest.approx(0, abs=1e-15)
     assert h["far_margin"] == pytest.approx(cfg.robot.burial_depth + cfg.robot.link_height)
     json.dumps(h)
+
+
+def test_surface_heave_median_ignores_a_thrown_sphere_and_falls_back_without_a_far_field():
+    from validation.runs.swim import surface_heave
+    pos, rad = _heave_bed()
+    centres, rot, half = _heave_links(0.0)
+    thrown = np.argmin(np.linalg.norm(pos[:, :2] - centres[2, :2], axis=1))  # the sphere under the front link's centre
+    pos[thrown, 2] += 0.1
+    h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 0.012, 0.02, 0.012)
+    assert h["per_link"]["heave_median"][2] == pytest.approx(0.0, abs=1e-15)
+    assert h["per_link"]["heave_max"][2] == pytest.approx(0.1, abs=1e-12)
+    # a margin wider than the bed: no far column, the given fallback is the reference
+    h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 0.012, 1.0, 0.012, fallback_reference=0.050)
+    assert h["far_field_surface"] is None and h["n_far_columns"] == 0 and h["reference"] == "fallback"
+    assert h["per_link"]["heave_median"][0] == pytest.approx(0.003, abs=1e-15)
+    h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 0.012, 1.0, 0.012)
+    assert h["reference"] is None and h["heave_median"] is None and h["per_link"]["cover_median"][0] is not None

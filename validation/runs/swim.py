@@ -427,17 +427,19 @@ HEAVE_WALL_DIAMETERS = 2.0
 
 
 def surface_heave(position, radius, link_centres, link_rotations, half_extents, footprint, column: float,
-                  far_margin: float, wall_margin: float) -> dict:
+                  far_margin: float, wall_margin: float, fallback_reference: float | None = None) -> dict:
     """The free surface over each link against the far field, from one particle state (numpy, no kernels).
 
     The footprint [0, footprint[0]] x [0, footprint[1]] is cut into square columns of side ``column``; a column's
     surface is its highest sphere top max(z + r) (``dem.bed.surface_height``'s rule). A column belongs to link j
     when its centre lies in the link's horizontal footprint (|a| <= hx, |b| <= hy on the link's own horizontal axes
     a, b); the far field is every column whose centre is more than ``far_margin`` from every link's footprint and at
-    least ``wall_margin`` from the side walls. Heave = column surface - median far-field surface [m] (mean and max per
-    link, and the mean over every column above the robot); cover = mean column surface over a link - the link's
-    top (centre z + hz) [m]. Empty columns are ignored; no far-field column gives far_field_surface None.
-    position (N, 3), radius (N,), link_centres (B, 3), link_rotations (B, 3, 3), half_extents (B, 3) [m]."""
+    least ``wall_margin`` from the side walls, its surface the median of theirs. The reference surface is the far
+    field's, or ``fallback_reference`` when no column is far enough (``reference`` says which). Heave = column
+    surface - reference [m]: the median (robust to a sphere thrown up over one column) and the max per link and
+    over every column above the robot; cover = median column surface over a link - the link's top (centre z + hz)
+    [m]. Empty columns are ignored. position (N, 3), radius (N,), link_centres (B, 3), link_rotations (B, 3, 3),
+    half_extents (B, 3) [m]."""
     position, radius = np.asarray(position, float), np.asarray(radius, float)
     centres, rotations = np.asarray(link_centres, float), np.asarray(link_rotations, float)
     half = np.asarray(half_extents, float)
@@ -457,47 +459,56 @@ def surface_heave(position, radius, link_centres, link_rotations, half_extents, 
               & (xy[:, 1] >= wall_margin) & (xy[:, 1] <= footprint[1] - wall_margin))
     far = (distance > far_margin) & inside & np.isfinite(tops)
     far_surface = float(np.median(tops[far])) if far.any() else None
+    reference = far_surface if far_surface is not None else fallback_reference
     link_top = centres[:, 2] + half[:, 2]
-    per_link = {"surface_mean": [], "surface_max": [], "cover_mean": [], "columns": []}
+
+    def stat(values, f, minus=0.0):
+        return float(f(values) - minus) if values.size and minus is not None else None
+
+    per_link = {"columns": [], "surface_median": [], "surface_max": [], "cover_median": [], "heave_median": [],
+                "heave_max": []}
     for j in range(len(centres)):
         t = tops[over[j]]
         per_link["columns"].append(int(t.size))
-        per_link["surface_mean"].append(float(t.mean()) if t.size else None)
-        per_link["surface_max"].append(float(t.max()) if t.size else None)
-        per_link["cover_mean"].append(float(t.mean() - link_top[j]) if t.size else None)
+        per_link["surface_median"].append(stat(t, np.median))
+        per_link["surface_max"].append(stat(t, np.max))
+        per_link["cover_median"].append(stat(t, np.median, link_top[j]))
+        per_link["heave_median"].append(stat(t, np.median, reference))
+        per_link["heave_max"].append(stat(t, np.max, reference))
     robot = tops[over.any(axis=0)]
-
-    def minus(x, ref):
-        return None if x is None or ref is None else float(x - ref)
-
-    per_link["heave_mean"] = [minus(x, far_surface) for x in per_link["surface_mean"]]
-    per_link["heave_max"] = [minus(x, far_surface) for x in per_link["surface_max"]]
     return {"far_field_surface": far_surface, "n_far_columns": int(far.sum()),
-            "heave_mean": minus(float(robot.mean()) if robot.size else None, far_surface),
-            "heave_max": minus(float(robot.max()) if robot.size else None, far_surface), "per_link": per_link}
+            "reference": "far_field" if far_surface is not None else (
+                "fallback" if fallback_reference is not None else None),
+            "reference_surface": None if reference is None else float(reference),
+            "heave_median": stat(robot, np.median, reference), "heave_max": stat(robot, np.max, reference),
+            "per_link": per_link}
 
 
 def surface_heave_summary(cfg, state: dict, initial_surface) -> dict:
     """summary.json ``surface_heave``: ``surface_heave`` of the final particle state (``State.to_numpy()``) for the
     config's robot (the first three bodies: back, middle, front), with column 2 d, far field more than
-    burial_depth + link_height (the link's bottom depth: a 45 degree spread) from every link, walls 2 d; beside it
-    the settled bed's surface before burial (same rule, every column) and the nominal cover burial_depth."""
+    burial_depth + link_height (the link's bottom depth: a 45 degree spread) from every link, walls 2 d, and the
+    settled bed's surface before burial (same rule, every column) as the reference where no column is that far
+    (``reference`` "initial_surface"); beside it the nominal cover burial_depth."""
     d, r, b = cfg.particles.diameter, cfg.robot, cfg.bed
     far_margin = r.burial_depth + r.link_height
+    initial = None if initial_surface is None else float(initial_surface)
     out = surface_heave(state["position"], state["radius"], state["body_position"][:3], state["body_rotation"][:3],
                         state["body_half_extents"][:3], (b.length, b.width), HEAVE_COLUMN_DIAMETERS * d, far_margin,
-                        HEAVE_WALL_DIAMETERS * d)
-    initial = None if initial_surface is None else float(initial_surface)
+                        HEAVE_WALL_DIAMETERS * d, fallback_reference=initial)
+    if out["reference"] == "fallback":
+        out["reference"] = "initial_surface"
     far = out["far_field_surface"]
     out.update({"initial_surface": initial,
                 "far_field_change": None if far is None or initial is None else far - initial,
                 "cover_nominal": float(r.burial_depth), "column": HEAVE_COLUMN_DIAMETERS * d,
                 "far_margin": far_margin, "wall_margin": HEAVE_WALL_DIAMETERS * d,
                 "definition": "column surface = highest sphere top in square columns of side `column`; heave = "
-                              "column surface over a link - median far-field column surface (columns more than "
-                              "far_margin from every link, wall_margin from the walls); cover = mean column "
-                              "surface over a link - that link's top; per_link back, middle, front; at the end "
-                              "of the run",
+                              "column surface over a link - reference_surface (the median far-field column "
+                              "surface: columns more than far_margin from every link and wall_margin from the "
+                              "walls; else the bed's surface before burial); median and max per link (back, "
+                              "middle, front) and over the robot; cover = median column surface over a link - "
+                              "that link's top; at the end of the run",
                 "units": "m"})
     return out
 
