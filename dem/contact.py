@@ -238,6 +238,26 @@ def pair_force_both(xi, vi, wi, ri, mi, xj, vj, wj, rj, mj, params: ti.template(
 
 
 @ti.func
+def partner_history(h):
+    """The history slot of a pair's second sphere j from the first sphere's new slot ``h`` (``pair_force_both``):
+    (-xi, a).  j's tangential displacement is -xi (its d, n, v_rel and v_t are the negations of i's) and its
+    contact radius a the same.  A zero component keeps its sign (a pair out of contact leaves +0 in both slots,
+    as the two-sided evaluation does).
+
+    Bit for bit what j's own evaluation would store, except possibly the SIGN of a zero component: exact
+    zeros (e.g. a coordinate the two spheres share, a planar system) come from the same cancellations on
+    both sides, which usually give both sides the same sign, but not always (a zero times a negated factor
+    flips).  No result can see that sign: every later use of xi is a sum, a product, a norm or a comparison
+    (which give equal values, or zeros, for equal inputs up to the sign of zero), the only divisions are by
+    norms > 0, k_t > 0 and a_old (component 3: the same bits on both sides), and the particle sums start from
+    gravity's +0 or a non-zero and so never hold -0, where x + (+0) and x + (-0) would differ."""
+    out = hvec(0.0, 0.0, 0.0, h[3])
+    for c in ti.static(range(3)):
+        out[c] = ti.select(h[c] == 0.0, h[c], -h[c])
+    return out
+
+
+@ti.func
 def plane_geometry(x, r, point, normal):
     """Sphere-plane: returns (delta = R - (x - point).normal, n = normal, contact point on the plane)."""
     s = (x - point).dot(normal)

@@ -11,10 +11,10 @@ One call of ``Engine.step(state)`` advances t -> t + dt:
            sets them to the body's pose at t + dt and its velocity, before calling ``step``);
        3b. each particle sums its own contacts (gravity, Verlet-list partners in list order, walls in
            ``Container.planes`` order): no atomics, so results do not depend on threads (``compute_forces``).
-           With the no-history laws each pair is evaluated once first (the pair list, rebuilt with the
-           Verlet list: force on i, torques on i and j), and the particle adds the pair's results in its
-           list order (-F for the pair's second sphere): bit for bit the sums of evaluating every pair from
-           both sides.  Mindlin laws evaluate each side (its own tangential history slot);
+           Each pair is evaluated once first (the pair list, rebuilt with the Verlet list: force on i,
+           torques on i and j; Mindlin laws: from i's tangential history slot, writing i's and j's), and the
+           particle adds the pair's results in its list order (-F for the pair's second sphere): bit for bit
+           the sums of evaluating every pair from both sides (``Engine.two_sided``, the reference);
        3c. bodies (``body_forces``), each particle-body contact evaluated once: per block of 64 particles
            (memory order) that may touch a body (cull: the block's build-position box widened by skin/2 and
            its largest radius against the body's world-axis box), each particle adds its body contacts in
@@ -46,11 +46,11 @@ import taichi as ti
 
 from dem import runtime
 from dem.contact import (HISTORY_DIM, box_geometry, hvec, law_row, mat3, pair_force, pair_force_both,
-                         pair_geometry, rigid_force, vec3)
+                         pair_geometry, partner_history, rigid_force, vec3)
 from dem.grid import GridSpec, NeighbourGrid, gather_particles
 from dem.model import HISTORY_LAWS, Model
-from dem.packs import (I1, M1, S2, V1, Bodies, Pairs, History, Neighbours, Overlaps, Particles, Previous, World, particles_of,
-                       reordered_of, refresh_reordered)
+from dem.packs import (I1, I2, M1, S2, V1, Bodies, Pairs, History, Neighbours, Overlaps, Particles, Previous, World,
+                       particles_of, reordered_of, refresh_reordered)
 from dem.state import HISTORY_KEYS, State
 
 BODY_BLOCK = 64   # particles per partial sum of the body wrenches (fixed: the reduction order must not vary)
@@ -306,23 +306,33 @@ def body_forces(p: Particles, bodies: Bodies, world: World, hist: History,
 
 
 @ti.func
-def pair_one(p: ti.template(), pairs: ti.template(), world: ti.template(), k):
-    """Pair k of the pair list, evaluated once for both spheres (no-history laws): force on i, torques on i, j."""
+def pair_one(p: ti.template(), pairs: ti.template(), world: ti.template(), hist: ti.template(), slots: ti.template(),
+             k, history: ti.template()):
+    """Pair k of the pair list, evaluated once for both spheres: force on i, torques on i and j.  With a Mindlin
+    law the pair reads i's history slot (``slots[k, 0]``: i's list entry of j) and writes it back, and writes
+    j's slot (``slots[k, 1]``) as ``dem.contact.partner_history`` of it."""
     i = pairs.pr_i[k]
     j = pairs.pr_j[k]
+    h_old = hvec(0.0, 0.0, 0.0, 0.0)
+    if ti.static(history):
+        h_old = hist.pair_hist[i, slots[k, 0]]
     fp, tp, tq, delta, hn = pair_force_both(p.x[i], p.v[i], p.w[i], p.r[i], p.m[i], p.x[j], p.v[j], p.w[j], p.r[j],
-                                            p.m[j], world.params, 0, hvec(0.0, 0.0, 0.0, 0.0), world.dt)
+                                            p.m[j], world.params, 0, h_old, world.dt)
     pairs.pr_f[k] = fp
     pairs.pr_ti[k] = tp
     pairs.pr_tj[k] = tq
+    if ti.static(history):
+        hist.pair_hist[i, slots[k, 0]] = hn
+        hist.pair_hist[j, slots[k, 1]] = partner_history(hn)
 
 
 @ti.func
 def particle_forces(p: ti.template(), nb: ti.template(), world: ti.template(), hist: ti.template(),
-                    pairs: ti.template(), i, history: ti.template()):
+                    pairs: ti.template(), i, history: ti.template(), two_sided: ti.template()):
     """``compute_forces`` for particle i: gravity, its Verlet-list partners in list order, the walls.
-    Without history the partner forces come from the pair pass (``pair_one``): -F for the pair's second
-    sphere, the same bits its own evaluation would give, added in the same list order."""
+    The partner forces come from the pair pass (``pair_one``): -F for the pair's second sphere, the same bits
+    its own evaluation would give, added in the same list order.  ``two_sided``: the reference evaluation
+    instead (``Engine.two_sided``): i evaluates each partner itself, with its own history slot."""
     xi = p.x[i]
     vi = p.v[i]
     wi = p.w[i]
@@ -331,12 +341,15 @@ def particle_forces(p: ti.template(), nb: ti.template(), world: ti.template(), h
     fi = mi * world.gravity
     ti_ = vec3(0.0, 0.0, 0.0)
     for s in range(nb.nbr_count[i]):
-        if ti.static(history):
+        if ti.static(two_sided):
             j = nb.nbr[i, s]
-            h_old = hist.pair_hist[i, s]
+            h_old = hvec(0.0, 0.0, 0.0, 0.0)
+            if ti.static(history):
+                h_old = hist.pair_hist[i, s]
             fp, tp, delta, hn = pair_force(xi, vi, wi, ri, mi, p.x[j], p.v[j], p.w[j], p.r[j], p.m[j],
                                            world.params, 0, h_old, world.dt)
-            hist.pair_hist[i, s] = hn
+            if ti.static(history):
+                hist.pair_hist[i, s] = hn
             fi += fp
             ti_ += tp
         else:
@@ -376,10 +389,12 @@ def particle_forces(p: ti.template(), nb: ti.template(), world: ti.template(), h
 
 
 @ti.kernel
-def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs) -> ti.i32:
-    """After every list build (no-history laws): the pair list, each pair (i, j > i) once, numbered in i's list
-    order, and each list entry's pair (``dem.packs.Pairs``).  Returns the number of pairs (entries beyond
-    the pair arrays' size are not written: the caller grows them and calls again)."""
+def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs, slots: I2, history: ti.template()) -> ti.i32:
+    """After every list build: the pair list, each pair (i, j > i) once, numbered in i's list order, and each
+    list entry's pair (``dem.packs.Pairs``); with ``history`` also each pair's two list entries (``slots``
+    (pairs, 2): i's entry of j, j's entry of i), where the two history slots of the pair live.  Returns the
+    number of pairs (entries beyond the pair arrays' size are not written: the caller grows them and calls
+    again)."""
     for i in range(n):
         c = 0
         for s in range(nb.nbr_count[i]):
@@ -402,6 +417,8 @@ def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs) -> ti.i32:
                 if k < size:
                     pairs.pr_i[k] = i
                     pairs.pr_j[k] = j
+                    if ti.static(history):
+                        slots[k, 0] = s
                 pairs.entry_pair[i, s] = k
                 k += 1
             else:
@@ -415,28 +432,31 @@ def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs) -> ti.i32:
                         elif jj > j:
                             e += 1
                 pairs.entry_pair[i, s] = -found - 1
+                if ti.static(history):
+                    if found >= 0 and found < size:
+                        slots[found, 1] = s
     return total
 
 
 @ti.kernel
-def compute_forces(p: Particles, nb: Neighbours, world: World, hist: History, pairs: Pairs, history: ti.template(),
-                   serial: ti.template()):
-    """Step 3b (``body_forces`` adds the bodies next): without history the pair pass first (each pair once),
-    then each particle sums its own contacts in list order."""
-    if ti.static(not history):
+def compute_forces(p: Particles, nb: Neighbours, world: World, hist: History, pairs: Pairs, slots: I2,
+                   history: ti.template(), two_sided: ti.template(), serial: ti.template()):
+    """Step 3b (``body_forces`` adds the bodies next): the pair pass first (each pair once), then each particle
+    sums its own contacts in list order (``two_sided``: the reference evaluation, no pair pass)."""
+    if ti.static(not two_sided):
         ti.loop_config(serialize=serial)
         for k in range(pairs.pr_total[0]):
-            pair_one(p, pairs, world, k)
+            pair_one(p, pairs, world, hist, slots, k, history)
     ti.loop_config(serialize=serial)
     for i in range(p.n):
-        particle_forces(p, nb, world, hist, pairs, i, history)
+        particle_forces(p, nb, world, hist, pairs, i, history, two_sided)
 
 
 @ti.kernel
 def advance(p: Particles, x_build: V1, nb: Neighbours, bodies: Bodies, world: World, hist: History, pairs: Pairs,
-            inside_events: ti.types.ndarray(dtype=ti.i64, ndim=1), dt: ti.f64, kicks: ti.i32, limit: ti.f64,
-            history: ti.template(), with_bodies: ti.template(), final_kick: ti.template(),
-            serial: ti.template()) -> ti.i32:
+            slots: I2, inside_events: ti.types.ndarray(dtype=ti.i64, ndim=1), dt: ti.f64, kicks: ti.i32,
+            limit: ti.f64, history: ti.template(), two_sided: ti.template(), with_bodies: ti.template(),
+            final_kick: ti.template(), serial: ti.template()) -> ti.i32:
     """One whole step in one launch (the per-launch cost is ~0.05-0.1 ms on the CPU backend): step 1
     (``kick_drift``); then, if no particle moved more than sqrt(limit) = skin/2 since the build, steps 3b
     (``compute_forces``), 3c (``body_forces``, ``with_bodies``) and, with ``final_kick``, step 4
@@ -450,16 +470,16 @@ def advance(p: Particles, x_build: V1, nb: Neighbours, bodies: Bodies, world: Wo
     count = 0
     if largest <= limit:                  # also False for a non-finite displacement: the caller rebuilds
         count = p.n
-    if ti.static(not history):
+    if ti.static(not two_sided):
         n_pairs = 0
         if count > 0:
             n_pairs = pairs.pr_total[0]
         ti.loop_config(serialize=serial)
         for k in range(n_pairs):
-            pair_one(p, pairs, world, k)
+            pair_one(p, pairs, world, hist, slots, k, history)
     ti.loop_config(serialize=serial)
     for i in range(count):
-        particle_forces(p, nb, world, hist, pairs, i, history)
+        particle_forces(p, nb, world, hist, pairs, i, history, two_sided)
     if ti.static(with_bodies):
         n_blocks = (count + BODY_BLOCK - 1) // BODY_BLOCK
         ti.loop_config(serialize=serial)
@@ -564,7 +584,15 @@ class Engine:
     """The DEM engine for one Model.  ``step(state)`` follows the order in this module's docstring.
 
     Diagnostics (kinetic energy, momentum, health, overlap statistics, memory) are functions of an engine and
-    a state in ``dem.diagnostics``; this class only steps."""
+    a state in ``dem.diagnostics``; this class only steps.
+
+    ``two_sided`` (set before the first step; tests and benchmarks only): the reference evaluation of the
+    particle-particle contacts, every contact evaluated by each of its two spheres with its own history slot
+    (the engine before pair-once).  The pair pass gives the very same bits for every particle and body
+    result; a Mindlin history slot of a pair's second sphere may differ in the sign of a zero component
+    (``dem.contact.partner_history``)."""
+
+    two_sided = False
 
     def __init__(self, model: Model, capacities: Capacities | None = None):
         runtime.require()
@@ -701,29 +729,25 @@ class Engine:
             self._hist = History(pair_hist=dummy, wall_hist=dummy, body_hist=dummy)
 
     def _build_pairs(self, state: State) -> None:
-        """The pair list of the current Verlet list; its arrays grow (1.25 x) when the pairs do not fit."""
+        """The pair list of the current Verlet list (and, with a Mindlin law, each pair's two history slots);
+        its arrays grow (1.25 x) when the pairs do not fit."""
         n = max(state.n_particles, 1)
         g = self.grid
-        if self.uses_history:
-            if not hasattr(self, "_pairs"):
-                one, vec = ti.ndarray(ti.i32, shape=1), ti.Vector.ndarray(3, ti.f64, shape=1)
-                one.fill(0)
-                self._pairs = Pairs(pr_i=one, pr_j=one, pr_f=vec, pr_ti=vec, pr_tj=vec,
-                                    entry_pair=ti.ndarray(ti.i32, shape=(1, 1)), pr_start=one, pr_total=one)
-            return
         if getattr(self, "_pair_arrays", None) is None or self._pair_arrays["entry_pair"].shape != (n, g.capacity):
             size = self._pair_arrays["pr_i"].shape[0] if getattr(self, "_pair_arrays", None) else max(n * 3, 16)
             self._pair_arrays = self._pair_storage(n, g.capacity, size)
+            self._pair_slots = self._slot_storage(size)
         while True:
             a = self._pair_arrays
             if not hasattr(self, "_pairs"):
                 self._pairs = Pairs(**a)
             for key, nd in a.items():
                 setattr(self._pairs, key, nd)
-            total = build_pairs(state.n_particles, self._nb, self._pairs)
+            total = build_pairs(state.n_particles, self._nb, self._pairs, self._pair_slots, self.uses_history)
             if total <= a["pr_i"].shape[0]:
                 break
             self._pair_arrays = self._pair_storage(n, g.capacity, int(total * 1.25) + 16)
+            self._pair_slots = self._slot_storage(int(total * 1.25) + 16)
 
     @staticmethod
     def _pair_storage(n: int, capacity: int, size: int) -> dict:
@@ -733,6 +757,10 @@ class Engine:
         return {"pr_i": ti.ndarray(ti.i32, shape=size), "pr_j": ti.ndarray(ti.i32, shape=size), "pr_f": vec(),
                 "pr_ti": vec(), "pr_tj": vec(), "entry_pair": ti.ndarray(ti.i32, shape=(n, capacity)),
                 "pr_start": ti.ndarray(ti.i32, shape=n), "pr_total": total}
+
+    def _slot_storage(self, size: int):
+        """Each pair's two list entries (i's of j, j's of i), for the Mindlin laws' history slots (else a stub)."""
+        return ti.ndarray(ti.i32, shape=(size if self.uses_history else 1, 2))
 
     def _ensure_history(self, state: State) -> None:
         """Mindlin laws only: fresh (zero) history arrays; keep what the state carried to restore after the build."""
@@ -823,7 +851,8 @@ class Engine:
     # ------------------------------------------------------------------------------------------ forces
     def _forces(self, state: State) -> None:
         self._body_out_host = None
-        compute_forces(self._pk, self._nb, self._world, self._hist, self._pairs, self.uses_history, self._serial)
+        compute_forces(self._pk, self._nb, self._world, self._hist, self._pairs, self._pair_slots, self.uses_history,
+                       self.two_sided, self._serial)
         if state.n_bodies > 0:
             body_forces(self._pk, self._bodies, self._world, self._hist, self._inside_events, self.uses_history,
                         self._serial)
@@ -848,8 +877,8 @@ class Engine:
             # the last step of the call ends with its own step 4.  One launch unless the list is rebuilt.
             final = k == n_steps - 1
             done = advance(self._pk, state.position_at_build, self._nb, self._bodies, self._world, self._hist,
-                           self._pairs, self._inside_events, dt, 1 if k == 0 else 2, limit, self.uses_history, with_bodies,
-                           final, self._serial)
+                           self._pairs, self._pair_slots, self._inside_events, dt, 1 if k == 0 else 2, limit,
+                           self.uses_history, self.two_sided, with_bodies, final, self._serial)
             if not done:               # moved more than skin/2 (or non-finite: rebuilding surfaces it)
                 self._rebuild(state)
                 self._forces(state)

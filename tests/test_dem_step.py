@@ -198,7 +198,7 @@ def test_threads_bitwise_identical(tmp_path):
             "tangential=sys.argv[3]))")
     env = dict(os.environ, PYTHONHASHSEED="0")
     results = {}
-    for tangential in ("coulomb_nohistory", "mindlin"):
+    for tangential in ("coulomb_nohistory", "mindlin", "mindlin_rescale"):
         for threads in (1, 2):
             out = tmp_path / f"{tangential}_{threads}.npz"
             subprocess.run([sys.executable, "-c", code, str(threads), str(out), tangential], check=True, env=env,
@@ -644,3 +644,131 @@ def test_body_cull_changes_nothing(taichi_runtime, tangential):
         assert np.abs(culled["body_history"]).max() > 0
     for key in full:
         assert np.array_equal(culled[key], full[key]), key
+
+
+# ------------------------------------------------ pair-once against the two-sided reference (Mindlin history)
+def _planar_system(tangential, steps=0, two_sided=False, seed=1):
+    """Spheres in the x-z plane (every y component exactly zero, spins about y only), falling and colliding
+    with Mindlin friction: exact zeros in the tangential histories of touching pairs, many rebuilds."""
+    from dem.model import Container, ContactLaw, Material, Model
+    from dem.state import ParticleArrays, State
+    from dem.step import Engine
+    rng = np.random.default_rng(seed)
+    idx = np.stack(np.meshgrid(np.arange(12), np.arange(10), indexing="ij"), -1).reshape(-1, 2)
+    pos = np.zeros((idx.shape[0], 3))
+    pos[:, 0] = 0.004 + idx[:, 0] * 0.0059 + rng.uniform(-3e-4, 3e-4, idx.shape[0])
+    pos[:, 1] = 0.01
+    pos[:, 2] = 0.004 + idx[:, 1] * 0.0059 + rng.uniform(-3e-4, 3e-4, idx.shape[0])
+    rng.shuffle(pos)
+    radius = 0.003 * rng.uniform(0.98, 1.02, pos.shape[0])
+    vel = np.zeros_like(pos)
+    vel[:, [0, 2]] = rng.normal(0, 0.3, (pos.shape[0], 2))
+    spin = np.zeros_like(pos)
+    spin[:, 1] = rng.normal(0, 30, pos.shape[0])
+    pa = ParticleArrays.from_density(pos, radius, 1060.0, velocity=vel, angular_velocity=spin)
+    model = Model(material=Material(restitution=0.6), particle_particle=ContactLaw(friction=0.1, tangential=tangential),
+                  particle_wall=ContactLaw(friction=0.3, tangential=tangential),
+                  container=Container((0, 0, 0), (0.075, 0.02, 0.1)), dt=1e-5)
+    state = State.from_particles(pa)
+    engine = Engine(model)
+    engine.two_sided = two_sided
+    engine.step(state, steps)
+    return engine, state, model
+
+
+def _assert_same_results(a: dict, b: dict):
+    """Every array bitwise equal, except the tangential histories: equal values (the sign of a zero component
+    may differ, see dem.contact.partner_history; no result can see it)."""
+    from dem.state import HISTORY_KEYS
+    assert set(a) == set(b)
+    for key in a:
+        if key in HISTORY_KEYS:
+            assert np.array_equal(a[key], b[key]), key
+        else:
+            assert a[key].tobytes() == b[key].tobytes(), key
+
+
+def _active_zero_components(history):
+    """How many xi components of touching pairs (slots with a non-zero entry) are exactly zero."""
+    active = np.any(history != 0, axis=-1)
+    return int(np.sum((history[..., :3] == 0) & active[..., None]))
+
+
+@pytest.mark.parametrize("tangential", ["coulomb_nohistory", "mindlin", "mindlin_rescale"])
+def test_pair_once_equals_the_two_sided_evaluation_bitwise(taichi_runtime, tangential):
+    """Each pair evaluated once (history from its first sphere's slot, the second's written as the negation)
+    gives bit for bit the forces, torques, velocities, positions and body wrenches of every particle
+    evaluating each of its contacts itself with its own slot: a dense system with a moving body and rebuilds
+    (so pairs change which sphere is first), and a planar one whose histories hold exact zeros."""
+    runs = {}
+    for two_sided in (False, True):
+        engine, state, model = _dense_system(tangential=tangential)
+        engine.two_sided = two_sided
+        wrenches = []
+        for _ in range(150):
+            engine.step(state)
+            wrenches.append(np.concatenate(engine.body_wrenches(state), axis=1))
+        out = state.to_numpy()
+        out["wrenches"] = np.array(wrenches)
+        runs[two_sided] = out, engine.rebuilds
+    (pair_once, rebuilds), (reference, _) = runs[False], runs[True]
+    assert rebuilds >= 2 and np.abs(pair_once["wrenches"]).max() > 0
+    for key in pair_once:
+        assert pair_once[key].tobytes() == reference[key].tobytes(), key
+    if tangential != "coulomb_nohistory":
+        assert np.abs(pair_once["pair_history"]).max() > 0
+        planar = [_planar_system(tangential, steps=300, two_sided=flag) for flag in (False, True)]
+        assert planar[0][0].rebuilds >= 10
+        a, b = planar[0][1].to_numpy(), planar[1][1].to_numpy()
+        assert _active_zero_components(b["pair_history"]) > 0
+        _assert_same_results(a, b)
+
+
+@pytest.mark.parametrize("tangential", ["mindlin", "mindlin_rescale"])
+def test_the_sign_of_a_zero_in_the_history_changes_no_result(taichi_runtime, tangential):
+    """Flip the sign of every zero history component of a mid-run state (touching pairs with exact zeros, and
+    every empty slot, the contact radius included): the continued run is bit for bit the same."""
+    from dem.state import HISTORY_KEYS, State
+    from dem.step import Engine
+    engine, state, model = _planar_system(tangential, steps=150)
+    snapshot = state.to_numpy()
+    assert _active_zero_components(snapshot["pair_history"]) > 0
+    flipped = dict(snapshot)
+    for key in HISTORY_KEYS:
+        h = snapshot[key]
+        flipped[key] = np.where(h == 0, np.where(np.signbit(h), 0.0, -0.0), h)
+        assert flipped[key].tobytes() != h.tobytes()
+    results = []
+    for d in (snapshot, flipped):
+        restarted = State.from_numpy(d)
+        Engine(model).step(restarted, 150)
+        results.append(restarted.to_numpy())
+    _assert_same_results(*results)
+
+
+@pytest.mark.parametrize("tangential", ["mindlin", "mindlin_rescale"])
+def test_a_two_sided_checkpoint_resumes_as_an_uninterrupted_pair_once_run(taichi_runtime, tangential):
+    """A state written by the two-sided evaluation (the engine before pair-once), resumed with pair-once,
+    continues bit for bit as a pair-once run from the start (the dense system, and the planar one with zeros)."""
+    from dem.state import State
+    from dem.step import Engine
+    for name in ("dense", "planar"):
+        engine, state, model = _dense_system(tangential=tangential) if name == "dense" else \
+            _planar_system(tangential)
+        engine.step(state, 200)
+        uninterrupted = state.to_numpy()
+        if name == "dense":
+            old, old_state, _ = _dense_system(tangential=tangential)
+            old.two_sided = True
+        else:
+            old, old_state, _ = _planar_system(tangential, two_sided=True)
+        old.step(old_state, 100)
+        restarted = State.from_numpy(old_state.to_numpy())
+        engine2 = Engine(model)
+        if restarted.n_bodies:
+            d = old_state.to_numpy()
+            engine2.set_bodies(restarted, d["body_position"], d["body_rotation"], d["body_velocity"],
+                               d["body_angular_velocity"])
+        engine2.step(restarted, 100)
+        assert np.abs(uninterrupted["pair_history"]).max() > 0
+        _assert_same_results(uninterrupted, restarted.to_numpy())
