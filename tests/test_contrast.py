@@ -290,3 +290,34 @@ def test_a_contrast_law_file_that_is_gone_is_named_before_any_comparison(contras
     with pytest.raises(ValueError, match=r"campaign.prediction.contrast.1 .*gone.json"):
         compare_campaign(out)
     assert not (out / "comparison" / "contrast.csv").exists()
+
+
+def test_dem_means_leave_out_the_start_up_cycles(tmp_path):
+    """[campaign.convergence].skip_cycles: per_cycle keeps every cycle, mean and std use the later ones only."""
+    from swimmer.frames import MiddleFrame
+    from validation.analysis.compare import dem_cycles
+
+    ramp, spc, cycles, dt = 10, 100, 4, 1e-3
+    advance = np.array([0.5, 1.0, 1.0, 1.0])      # m per cycle: a slow first cycle, then steady
+    step = np.arange(ramp + cycles * spc + 1)
+    k = np.clip((step - ramp) / spc, 0, cycles)
+    x = np.array([advance[:int(c)].sum() + (c - int(c)) * (advance[int(c)] if int(c) < cycles else 0) for c in k])
+    n = step.size
+    pose = np.stack([x, np.zeros(n), np.zeros(n)], 1)
+    with h5py.File(tmp_path / "swim.h5", "w") as f:
+        g = f.create_group("record")
+        for name, value in {"step": step, "time": step * dt, "pose": pose, "xi": np.zeros((n, 3)),
+                            "alpha": np.zeros((n, 2)), "alpha_dot": np.zeros((n, 2))}.items():
+            g[name] = value
+    (tmp_path / "summary.json").write_text(json.dumps({"ramp_steps": ramp, "steps_per_cycle": spc,
+                                                       "cycles": cycles, "dt": dt}))
+    body_length = 2.0
+    every = dem_cycles(tmp_path, MiddleFrame(), body_length)
+    later = dem_cycles(tmp_path, MiddleFrame(), body_length, skip_cycles=1)
+    np.testing.assert_allclose(every["per_cycle"][:, 0], advance / body_length, atol=1e-12)
+    np.testing.assert_allclose(later["per_cycle"], every["per_cycle"])
+    assert every["mean"][0] == pytest.approx(advance.mean() / body_length) and every["skipped"] == 0
+    assert later["mean"][0] == pytest.approx(1.0 / body_length) and later["std"][0] == pytest.approx(0.0, abs=1e-12)
+    assert later["skipped"] == 1
+    # a run with no more cycles than the skip keeps them all (and says so)
+    assert dem_cycles(tmp_path, MiddleFrame(), body_length, skip_cycles=4)["skipped"] == 0

@@ -22,10 +22,10 @@ README = ROOT / "results" / "validation" / "README.md"
 
 #: what a session commits from a campaign folder (the globs of results/validation/README.md)
 COMMITTED = ("PROVENANCE.md", "campaign.json", "report.md", "runs/*/summary.json", "runs/*/config.json", "runs/*/swim.h5",
-             "comparison/summary.csv", "comparison/comparison.h5", "comparison/convergence.csv",
-             "comparison/convergence.json", "comparison/figures/*.png", "comparison/swims/*/path.png",
-             "calibration/*/drag_summary.json", "calibration/*/drag_law.json",
-             "calibration/*/drag_law_tabulated.json", "calibration/*/drag_law.png")
+             "comparison/summary.csv", "comparison/contrast.csv", "comparison/comparison.h5",
+             "comparison/convergence.csv", "comparison/convergence.json", "comparison/figures/*.png",
+             "comparison/swims/*/path.png", "calibration/*/drag_summary.json", "calibration/*/drag_law.json",
+             "calibration/*/drag_law_v2.json", "calibration/*/drag_law_tabulated.json", "calibration/*/drag_law.png")
 #: never committed (results/validation/.gitignore)
 NEVER = ("checkpoint.h5", "snapshots.h5", "run.lock", "slice.gif", "slice.mp4", "parts/", "drag.h5", "error.txt")
 

@@ -21,7 +21,8 @@ Outputs (``compare_campaign``), in ``OUT/comparison/``:
 - ``comparison.h5``: per run ``runs/<key>/`` (key: the run's digest; ``<digest>_<index>`` for each of several
   campaign runs sharing one DEM run): ``dem/phase`` (M,), ``dem/cycle`` (M,) int, ``dem/xi`` (M, 3)
   [BL/cycle, BL/cycle, rad/cycle], ``dem/displacement`` (M, 3) [BL, BL, rad] from each cycle's start,
-  ``dem/per_cycle`` (C, 3) and ``dem/mean`` (3,) net per cycle; for p in rft, connection: ``p/phase`` (N,),
+  ``dem/per_cycle`` (C, 3) net per cycle and ``dem/mean`` (3,) their mean after the start-up cycles
+  (``[campaign.convergence].skip_cycles``; attribute ``skipped_cycles``); for p in rft, connection: ``p/phase`` (N,),
   ``p/xi`` (N, 3) (at the integrator's Gauss nodes), ``p/displacement_phase`` (S+1,), ``p/displacement``
   (S+1, 3), ``p/net`` (3,); ``ccf/net`` (3,); attributes digest, gait, amplitude, direction, frequency, frame, law,
   label, group, values (JSON), summary (the run's summary.json). Sweep curves ``sweeps/circle_<direction>/``
@@ -163,8 +164,12 @@ def contrast_laws(run_law: str, contrast=()) -> list[dict]:
     return out
 
 
-def dem_cycles(run_directory, frame, body_length: float) -> dict:
-    """The DEM run's cycles in the comparison frame (module docstring); frame: a ``swimmer.frames.Frame``."""
+def dem_cycles(run_directory, frame, body_length: float, skip_cycles: int = 0) -> dict:
+    """The DEM run's cycles in the comparison frame (module docstring); frame: a ``swimmer.frames.Frame``.
+
+    ``per_cycle`` holds every cycle; ``mean`` and ``std`` are over the cycles after the first ``skip_cycles``
+    (the start-up transient, ``[campaign.convergence].skip_cycles``), or over all of them when a run has no more
+    cycles than that (``skipped`` says how many were left out)."""
     d = Path(run_directory)
     summary = json.loads((d / "summary.json").read_text())
     with h5py.File(d / "swim.h5", "r") as f:
@@ -185,9 +190,11 @@ def dem_cycles(run_directory, frame, body_length: float) -> dict:
         disps.append(h)
         nets.append(h[-1])
     per_cycle = np.array(nets)
+    skipped = int(skip_cycles) if cycles > skip_cycles else 0
+    kept = per_cycle[skipped:]
     return {"phase": np.concatenate(phases), "cycle": np.concatenate(cycle_index), "xi": np.concatenate(xis),
-            "displacement": np.concatenate(disps), "per_cycle": per_cycle, "mean": per_cycle.mean(0),
-            "std": per_cycle.std(0), "summary": summary}
+            "displacement": np.concatenate(disps), "per_cycle": per_cycle, "mean": kept.mean(0),
+            "std": kept.std(0), "skipped": skipped, "summary": summary}
 
 
 def predicted_cycle(predictor, gait, steps: int) -> dict:
@@ -279,6 +286,7 @@ def compare_campaign(out_dir, progress=False) -> dict:
     law = manifest["law"]
     pc = manifest["config"]["campaign"]["prediction"]
     predictors = Predictors(pc["grid"], pc["directions"], pc["steps"])
+    skip = int((manifest["config"]["campaign"].get("convergence") or {}).get("skip_cycles", 0))
     contrast = _contrast_of(manifest)
     for i, source in enumerate(contrast):  # a contrast law file that is gone: an error now, not after some runs
         _loaded(source, f"campaign.prediction.contrast.{i} (in {out / 'campaign.json'})")
@@ -312,7 +320,7 @@ def compare_campaign(out_dir, progress=False) -> dict:
         predictor = predictors.get(run_law, frame_name)
         gait = _gait_of(cfg)
         body_length = 3 * cfg["robot"]["link_length"]
-        dem = dem_cycles(d, predictor.frame, body_length)
+        dem = dem_cycles(d, predictor.frame, body_length, skip)
         pred = predicted_cycle(predictor, gait, predictors.steps)
         key = keys[entry["index"]]
         laws = contrast_laws(run_law, contrast)
@@ -322,7 +330,7 @@ def compare_campaign(out_dir, progress=False) -> dict:
                 versus[spec["label"]] = {"spec": spec, "dem": dem, "pred": pred, "frame": frame_name}
                 continue
             other = predictors.get(spec["source"], frame_name, spec["side_only"])
-            versus[spec["label"]] = {"spec": spec, "dem": dem_cycles(d, other.frame, body_length),
+            versus[spec["label"]] = {"spec": spec, "dem": dem_cycles(d, other.frame, body_length, skip),
                                      "pred": predicted_cycle(other, gait, predictors.steps), "frame": frame_name}
         contrast_rows += _contrast_rows(entry, cfg, versus, out)
         per_run[key] = {"dem": dem, "pred": pred, "cfg": cfg, "entry": entry, "law": run_law, "contrast": versus}
@@ -423,6 +431,7 @@ def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict, ou
                             "rft_unconverged": r["pred"]["rft_unconverged"]})
             for k in ("phase", "cycle", "xi", "displacement", "per_cycle", "mean"):
                 g[f"dem/{k}"] = r["dem"][k]
+            g["dem"].attrs["skipped_cycles"] = r["dem"]["skipped"]  # start-up cycles left out of mean and std
             for p in ("rft", "connection"):
                 for k, v in r["pred"][p].items():
                     g[f"{p}/{k}"] = v
