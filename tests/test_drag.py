@@ -334,6 +334,9 @@ def test_return_pass_leaves_the_first_pass_bitwise_unchanged(wake_drags):
             assert np.array_equal(a[name][()], b[name][()]), name
         if "faces" in a:
             assert np.array_equal(a["faces/face_force"][()], b["faces/face_force"][()])
+            ret = b["wake/face_force_return"][()]                       # the six faces sum to the return's force
+            total = np.stack([b["wake/F_par"][()], b["wake/F_perp"][()], b["wake/F_lift"][()]], axis=-1)
+            np.testing.assert_allclose(ret.sum(axis=3), total, rtol=1e-9, atol=1e-9 * np.abs(total).max())
         assert "wake" not in a and "return_force" not in a["series/L0_U0_A0"]
 
 

@@ -64,7 +64,8 @@ fit, the face laws and every first-pass number stay the first pass's (bitwise th
 drag.return_pass is in the drag digest only when true. drag.h5 group ``wake/`` (``WAKE_CONVENTIONS``): F_par,
 F_perp, F_lift (K, S, A) [N] of the return and se_*, drift_*, first_* (the first pass's, for the ratio),
 ratio_*, se_ratio_*, ratio_horizontal [1], with faces long_first, end_first, long_return, end_return (K, S, A,
-3) [N] and end_share_first / end_share_return (K, S, A, 2) [1]; series/ groups also return_time, return_travelled,
+3) [N], end_share_first / end_share_return (K, S, A, 2) [1] and face_force_return, se_face_force_return
+(K, S, A, 6, 3) [N, world]; series/ groups also return_time, return_travelled,
 return_force. drag_summary.json ``wake``: those per (length, speed, psi) under ``cases`` and the range of the
 horizontal ratio; ``drag_wake.png`` (``wake_figure``).
 
@@ -669,6 +670,9 @@ def wake_analysis(res: dict, wake: dict) -> dict:
                         "long_return": motion_components(gm[..., 0, :], reverse=True),
                         "end_return": motion_components(gm[..., 1, :], reverse=True),
                         "se_long_return": gs[..., 0, :], "se_end_return": gs[..., 1, :]}
+        if wake.get("face_mean") is not None:  # each face's force on the return, world frame (K, S, A, 6, 3)
+            out["faces"]["face_force_return"] = np.asarray(wake["face_mean"], float)
+            out["faces"]["se_face_force_return"] = np.asarray(wake["face_se"], float)
         with np.errstate(divide="ignore", invalid="ignore"):
             for p in ("first", "return"):
                 tot = out[p][..., :2]
@@ -1107,7 +1111,8 @@ def _write_wake_h5(g, w: dict):
     put("se_ratio_horizontal", w["se_ratio_horizontal"], "1")
     if "faces" in w:
         for key, arr in w["faces"].items():
-            put(key, arr, "1 (end faces / link, F_par, F_perp)" if key.startswith("end_share") else
+            put(key, arr, FACE_UNITS + ", return pass" if "face_force" in key else
+                "1 (end faces / link, F_par, F_perp)" if key.startswith("end_share") else
                 "N (F_par, F_perp, F_lift opposing that pass's motion)")
     g.attrs["conventions"] = WAKE_CONVENTIONS
 
