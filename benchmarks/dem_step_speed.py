@@ -1,6 +1,7 @@
 """Speed of the DEM core step, with a breakdown of where the time goes.
 
     python benchmarks/dem_step_speed.py --particles 100000 --threads 2 --steps 200 [--bed cache|fcc]
+                                        [--tangential mindlin] [--two-sided]
 
 --bed cache (default when available): the settled benchmark bed of ``benchmarks/dem_throughput.py`` from the bed
     cache (d = 6 mm +- 2 %, rho = 1060, E = 5e7, nu = 0.3, e = 0.5, mu = 0.1, dt = 1e-5, ~0.105 m deep);
@@ -9,12 +10,16 @@
     nearest-neighbour spacing 2.04 R_mean, in a box of the same footprint rule, let fall for ``--warmup`` steps
     under gravity.  About 12 neighbours per sphere in the Verlet list (a settled bed has fewer contacts): a
     pessimistic stand-in.
+--tangential: the tangential law of the particle-particle and particle-wall contacts (default the bed's,
+    coulomb_nohistory); with mindlin / mindlin_rescale the --warmup steps also build the contact histories.
+--two-sided: time the engine's reference evaluation (``Engine.two_sided``: every contact evaluated by both
+    its spheres) instead of the pair pass, for an A/B in one tree.
 
 Prints one JSON object: particle_steps_per_s of ``Engine.step`` (wall clock) and particle_steps_per_cpu_s (process
 CPU time, all threads: on a machine shared with other jobs this is the steadier figure; with T threads and no
 contention the wall-clock rate is about T times it when the step scales), the 1-minute load average, the
 seconds per step of its parts
-(kick+drift pass, force pass, neighbour rebuild + reorder), the mean Verlet-list length, rebuilds, and the
+(kick+drift pass, force pass (also in process CPU seconds), neighbour rebuild + reorder), the mean Verlet-list length, rebuilds, and the
 engine's own count of device bytes per particle.
 """
 
@@ -59,6 +64,8 @@ def main():
     p.add_argument("--warmup", type=int, default=100)
     p.add_argument("--arch", default="cpu")
     p.add_argument("--bed", choices=("cache", "fcc"), default="cache")
+    p.add_argument("--tangential", choices=("coulomb_nohistory", "mindlin", "mindlin_rescale"), default=None)
+    p.add_argument("--two-sided", action="store_true")
     args = p.parse_args()
 
     from dem import runtime
@@ -91,8 +98,13 @@ def main():
                       particle_wall=ContactLaw(friction=0.1), particle_body=ContactLaw(friction=0.4),
                       container=Container((0, 0, 0), upper), dt=1e-5)
         pa = ParticleArrays.from_density(pos, rad, 1060.0)
+    if args.tangential is not None:
+        from dataclasses import replace
+        model = model.replace(particle_particle=replace(model.particle_particle, tangential=args.tangential),
+                              particle_wall=replace(model.particle_wall, tangential=args.tangential))
     state = State.from_particles(pa)
     engine = Engine(model)
+    engine.two_sided = args.two_sided
     t0 = time.perf_counter()
     engine.prepare(state)
     engine.step(state, args.warmup)
@@ -109,26 +121,29 @@ def main():
     n = state.n_particles
 
     def timed(fn, reps):
+        """(wall, process CPU) seconds per call."""
         fn()
         ti.sync()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for _ in range(reps):
             fn()
         ti.sync()
-        return (time.perf_counter() - t) / reps
+        return (time.perf_counter() - t) / reps, (time.process_time() - c) / reps
 
     reps = max(args.steps // 4, 5)
-    force_s = timed(lambda: engine._forces(state), reps)
-    drift_s = timed(lambda: kick_drift(engine._pk, state.position_at_build, 0.0, 2, False), reps)
-    rebuild_s = timed(lambda: engine._rebuild(state), max(reps // 5, 3))
+    force_s, force_cpu_s = timed(lambda: engine._forces(state), reps)
+    drift_s, _ = timed(lambda: kick_drift(engine._pk, state.position_at_build, 0.0, 2, False), reps)
+    rebuild_s, _ = timed(lambda: engine._rebuild(state), max(reps // 5, 3))
     counts = engine.grid.neighbour_count.to_numpy()[:n]
     stats = diagnostics.overlap_stats(engine, state)
     print(json.dumps({
         "particles": n, "threads": args.threads, "arch": runtime.settings()["actual_arch"], "bed": args.bed,
+        "tangential": model.particle_particle.tangential, "two_sided": args.two_sided,
         "steps": args.steps, "seconds": total, "particle_steps_per_s": n * args.steps / total,
         "seconds_per_step": total / args.steps, "cpu_seconds": cpu_total,
         "particle_steps_per_cpu_s": n * args.steps / cpu_total,
-        "load_average_1min": os.getloadavg()[0], "force_pass_s": force_s, "kick_drift_pass_s": drift_s,
+        "load_average_1min": os.getloadavg()[0], "force_pass_s": force_s, "force_pass_cpu_s": force_cpu_s,
+        "kick_drift_pass_s": drift_s,
         "rebuild_s": rebuild_s, "rebuilds_in_timed_steps": rebuilds,
         "mean_verlet_neighbours": float(counts.mean()), "contacts_per_particle": 2 * stats["contacts"] / n,
         "mean_overlap_over_diameter": stats["mean_overlap_over_diameter"],
