@@ -250,7 +250,9 @@ def partner_history(h):
     flips).  No result can see that sign: every later use of xi is a sum, a product, a norm or a comparison
     (which give equal values, or zeros, for equal inputs up to the sign of zero), the only divisions are by
     norms > 0, k_t > 0 and a_old (component 3: the same bits on both sides), and the particle sums start from
-    gravity's +0 or a non-zero and so never hold -0, where x + (+0) and x + (-0) would differ."""
+    m g, whose components are +0 or non-zero, and so never hold -0, where x + (+0) and x + (-0) would differ.
+    (A ``Model.gravity`` component given as -0.0 would let the sign of a zero force component differ from the
+    two-sided evaluation, for the no-history laws as well.)"""
     out = hvec(0.0, 0.0, 0.0, h[3])
     for c in ti.static(range(3)):
         out[c] = ti.select(h[c] == 0.0, h[c], -h[c])
