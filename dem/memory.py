@@ -12,10 +12,11 @@ Per particle (f64 = 8 B, i32 = 4 B, vec3 = 24 B):
   history   (Mindlin laws) per list slot an hvec (HISTORY_DIM f64) + the list copy kept during a rebuild,
             twice (old and new while remapping), plus the wall (6) and body (B) slots
                                               2*(8*HISTORY_DIM + 4)*capacity + 8*HISTORY_DIM*(6 + max(B, 1))
-  pairs     (no-history laws) the pair list: per pair 2 i32 + 3 vec3 (force, torque on i and on j) = 80 B, sized
+  pairs     the pair list (every law: each pair is evaluated once): per pair 2 i32 + 3 vec3 (force, torque on
+            i and on j) = 80 B, and with a Mindlin law the pair's two history slots (2 i32) = 88 B, sized
             1.25 x the pairs when it grows (about half the list entries per particle), plus the entry -> pair
             map (capacity i32) and the first pair of each particle (i32)
-                                                 80 * pairs/particle + 4 * capacity + 4
+                                   (80 or 88) * pairs/particle + 4 * capacity + 4
   bodies    per body per 64 particles: the partial wrench sums (2 vec3), the partial face forces (6 vec3)
             and the cull flags (2 i32); per 64 particles the block box (2 vec3) and radius
                                                            (200 * max(B, 1) + 56) / 64
@@ -49,12 +50,10 @@ def per_particle_bytes(capacity: int, cells_per_particle: float, n_bodies: int =
     of that capacity holds)."""
     b = max(int(n_bodies), 1)
     hist = 0.0
-    pairs = 0.0
     if history:
         hist = 2.0 * (8 * HISTORY_DIM + 4) * capacity + 8.0 * HISTORY_DIM * (6 + b)
-    else:
-        per = 1.25 * capacity / 2.0 if pairs_per_particle is None else float(pairs_per_particle)
-        pairs = 80.0 * per + 4.0 * capacity + 4.0
+    per = 1.25 * capacity / 2.0 if pairs_per_particle is None else float(pairs_per_particle)
+    pairs = (88.0 if history else 80.0) * per + 4.0 * capacity + 4.0
     return {"state": 6 * 24 + 2 * 8 + 4.0, "scratch": 5 * 24 + 2 * 8 + 4.0,
             "grid": 4.0 * (4 + capacity) + 8.0 * cells_per_particle, "history": hist, "pairs": pairs,
             "bodies": (200.0 * b + 56.0) / BODY_BLOCK}

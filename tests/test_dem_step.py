@@ -343,6 +343,25 @@ def test_memory_estimate_bounds_the_engine_accounting(taichi_runtime, tangential
         memory.estimate_bytes(0)
 
 
+@pytest.mark.parametrize("tangential", ["coulomb_nohistory", "mindlin"])
+def test_memory_accounting_counts_the_pair_arrays_the_engine_holds(taichi_runtime, tangential):
+    """dem.memory's pairs part equals the bytes of the pair arrays actually allocated (every law is pair-once;
+    a Mindlin law also holds each pair's two history slots)."""
+    from dem import memory
+    engine, state, _ = _dense_system(with_body=True, tangential=tangential)
+    engine.step(state, 20)
+    n = state.n_particles
+    a = engine._pair_arrays
+    size = a["pr_i"].shape[0]
+    held = (4 * 2 + 24 * 3) * size + 4 * a["entry_pair"].shape[0] * a["entry_pair"].shape[1] + 4 * n
+    if engine.uses_history:
+        assert tuple(engine._pair_slots.shape) == (size, 2)
+        held += 8 * size
+    parts = memory.per_particle_bytes(engine.grid.capacity, 0.0, 1, engine.uses_history,
+                                      pairs_per_particle=size / n)
+    assert parts["pairs"] * n == pytest.approx(held, rel=1e-12)
+
+
 def _rotation(axis, angle):
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
