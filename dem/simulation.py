@@ -18,7 +18,12 @@ Order within a run, for each step number s reached (s = start+1, ..., end):
    good checkpoint (the bad state is never checkpointed);
 3. observers whose trigger fires at s, in the order given;
 4. a checkpoint when s is a multiple of ``checkpoint_every`` (atomic write), and always at the
-   end of :meth:`Simulation.run`.
+   end of :meth:`Simulation.run`;
+5. a SIGINT or SIGTERM that arrived since the last event (Ctrl-C, kill, a session or batch time limit): with a
+   checkpoint path, the health check and a checkpoint of step s (so the run resumes from where it was stopped,
+   not from the last periodic checkpoint), then the signal's own handler (KeyboardInterrupt, the CLI's
+   Terminated, or the default action). The handlers are only deferred while ``run`` steps, in the main thread;
+   a second signal acts at once. A signal the process ignores (SIG_IGN) stays ignored.
 
 The checkpoint (:mod:`dem.checkpoint`) stores ``state.to_numpy()`` and the step counter, plus
 ``extra_state``: the dict returned by the ``extra_state`` callable given to the simulation
@@ -43,8 +48,11 @@ Example (a run that writes frames, checkpoints, and later resumes)::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
+import threading
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -53,6 +61,40 @@ import numpy as np
 from dem import diagnostics
 from dem.checkpoint import read_checkpoint, write_checkpoint
 from dem.io import check_writable_file
+
+
+@contextlib.contextmanager
+def _deferred_signals(signals=(signal.SIGINT, signal.SIGTERM)):
+    """While the block runs, SIGINT / SIGTERM are only recorded (yields the list of those received); on leaving
+    it the previous handlers come back and the first recorded signal is raised again, so it acts as it would
+    have, only at a step boundary. A second signal inside the block acts at once (a stuck run can still be
+    stopped). Outside the main thread, or for a signal the process ignores, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield []
+        return
+    pending: list[int] = []
+    previous = {}
+
+    def record(signum, frame):
+        if pending:                               # the second one: act now, as the previous handler would
+            signal.signal(signum, previous[signum])
+            signal.raise_signal(signum)
+            return
+        pending.append(signum)
+
+    for sig in signals:
+        old = signal.getsignal(sig)
+        if old is signal.SIG_IGN or old is None:  # ignored (a background job's SIGINT) or not set from Python
+            continue
+        previous[sig] = old
+        signal.signal(sig, record)
+    try:
+        yield pending
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+    if pending:
+        signal.raise_signal(pending[0])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,22 +239,27 @@ class Simulation:
             self.progress.start(self.step, end, n_particles=self._n_particles(), dt=getattr(self.engine, "dt", None))
         last_good = self.step
         try:
-            while self.step < end:
-                target = self._next_event(end)
-                self.engine.step(self.state, target - self.step)
-                self.step = target
-                checkpoint_due = (self.checkpoint_every is not None
-                                  and self.step % self.checkpoint_every == 0)
-                if self.step % self.health_every == 0 or checkpoint_due or self.step == end:
-                    self.check_health(last_good)
-                    last_good = self.step
-                self._notify_observers()
-                if checkpoint_due:
+            with _deferred_signals() as pending:
+                while self.step < end:
+                    target = self._next_event(end)
+                    self.engine.step(self.state, target - self.step)
+                    self.step = target
+                    checkpoint_due = (self.checkpoint_every is not None
+                                      and self.step % self.checkpoint_every == 0)
+                    if self.step % self.health_every == 0 or checkpoint_due or self.step == end:
+                        self.check_health(last_good)
+                        last_good = self.step
+                    self._notify_observers()
+                    if checkpoint_due:
+                        self.save_checkpoint()
+                    if self.progress is not None:
+                        self.progress.update(self.step)
+                    if pending:
+                        break
+                if self.checkpoint_path is not None and self.last_checkpoint_step != self.step:
+                    if pending:
+                        self.check_health(last_good)
                     self.save_checkpoint()
-                if self.progress is not None:
-                    self.progress.update(self.step)
-            if self.checkpoint_path is not None and self.last_checkpoint_step != self.step:
-                self.save_checkpoint()
         finally:
             if self.progress is not None:
                 self.progress.stop()

@@ -1,5 +1,8 @@
 """The run loop: triggers, observers, checkpoints, resume, blow-ups (numpy fake engine, no Taichi)."""
 
+import os
+import signal
+
 import numpy as np
 import pytest
 
@@ -53,6 +56,69 @@ def test_split_run_equals_unsplit_run_bitwise(tmp_path):
     sim2.run(40)
     for name, value in ref.to_numpy().items():
         assert np.array_equal(value, sim2.state.to_numpy()[name]), name
+
+
+class SignalAt:
+    """An observer that sends this process ``signum`` once, at step ``at`` (as kill or Ctrl-C would)."""
+
+    def __init__(self, at, signum=signal.SIGTERM, times=1):
+        self.trigger, self.at, self.signum, self.times = Periodic(1), at, signum, times
+
+    def observe(self, sim):
+        if sim.step == self.at:
+            for _ in range(self.times):
+                os.kill(os.getpid(), self.signum)
+
+
+class Stopped(Exception):
+    pass
+
+
+def _raise_stopped(signum, frame):
+    raise Stopped(signum)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_checkpoints_the_step_it_arrived_at_then_acts(tmp_path, signum):
+    """SIGTERM / SIGINT mid-run: a checkpoint of that very step (not the last periodic one), then the process's
+    own handler; resuming from it gives the uninterrupted run bit for bit."""
+    ref = FakeState(20)
+    Simulation(FakeEngine(), ref, progress=None).run(100)
+
+    previous = signal.signal(signum, _raise_stopped)
+    try:
+        sim = Simulation(FakeEngine(), FakeState(20), checkpoint_path=tmp_path / "c.h5", checkpoint_every=40,
+                         progress=None, observers=[SignalAt(57, signum)])
+        with pytest.raises(Stopped):
+            sim.run(100)
+        assert signal.getsignal(signum) is _raise_stopped      # the process's handler is back
+    finally:
+        signal.signal(signum, previous)
+    assert sim.step == 57 and sim.last_checkpoint_step == 57
+    sim2, _ = Simulation.from_checkpoint(FakeEngine(), FakeState(20, seed=9), tmp_path / "c.h5", progress=None)
+    assert sim2.step == 57
+    sim2.run(43)
+    for name, value in ref.to_numpy().items():
+        assert np.array_equal(value, sim2.state.to_numpy()[name]), name
+
+
+def test_a_second_signal_acts_at_once_and_an_ignored_one_stays_ignored(tmp_path):
+    previous = signal.signal(signal.SIGTERM, _raise_stopped)
+    try:
+        sim = Simulation(FakeEngine(), FakeState(20), checkpoint_path=tmp_path / "c.h5", progress=None,
+                         observers=[SignalAt(30, times=2)])
+        with pytest.raises(Stopped):
+            sim.run(100)
+        assert sim.last_checkpoint_step is None and sim.step == 30   # stopped in the observer, not checkpointed
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)        # a background job: SIGINT ignored
+    try:
+        sim = Simulation(FakeEngine(), FakeState(20), progress=None, observers=[SignalAt(30, signal.SIGINT)])
+        sim.run(100)
+        assert sim.step == 100
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_blow_up_names_step_and_particle_and_keeps_last_good_checkpoint(tmp_path):
@@ -132,6 +198,29 @@ def test_real_engine_split_run_equals_unsplit_bitwise(taichi_runtime, tmp_path):
     second.run(230)
     result = second.state.to_numpy()
     assert set(result) == set(reference)
+    for name in reference:
+        assert np.array_equal(result[name], reference[name]), name
+
+
+def test_real_engine_stopped_by_a_signal_resumes_bitwise(taichi_runtime, tmp_path):
+    from dem.step import Engine
+
+    model, particles, (engine, state) = _real_system()
+    Simulation(engine, state, progress=None).run(400)
+    reference = state.to_numpy()
+    model, particles, (engine1, state1) = _real_system()
+    previous = signal.signal(signal.SIGTERM, _raise_stopped)
+    try:
+        first = Simulation(engine1, state1, checkpoint_path=tmp_path / "c.h5", checkpoint_every=100, progress=None,
+                           observers=[SignalAt(173)])
+        with pytest.raises(Stopped):
+            first.run(400)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert first.last_checkpoint_step == 173
+    second, _ = Simulation.from_checkpoint(Engine(model), None, tmp_path / "c.h5", progress=None)
+    second.run(400 - 173)
+    result = second.state.to_numpy()
     for name in reference:
         assert np.array_equal(result[name], reference[name]), name
 
