@@ -6,6 +6,7 @@ The campaign is a fake one (tests/campaign_fakes.kinematic_run: runs that record
 swim.h5, summary.json and config.json as real runs write them)."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -194,3 +195,32 @@ def test_the_readme_lists_what_is_committed_and_the_ignore_file_what_is_not():
         name = "study/" + pattern.replace("*", "abc")
         r = subprocess.run(["git", "check-ignore", "-q", f"results/validation/{name}"], cwd=ROOT)
         assert r.returncode == 1, f"{name} is ignored"
+
+
+@pytest.mark.skipif(not ((ROOT / ".git").exists() and shutil.which("git") and shutil.which("setsid")),
+                    reason="needs a git checkout and setsid")
+def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
+    """results/validation/continue.sh (DRY_RUN): the named steps in order, the base run's digest, the snapshot of
+    HEAD, its commit in the log; an unknown step is refused before anything starts."""
+    import time
+
+    script = ROOT / "results" / "validation" / "continue.sh"
+    env = dict(os.environ, DRY_RUN="1", SANDSWIM_SNAPSHOTS=str(tmp_path / "snap"), SANDSWIM_LOGS=str(tmp_path / "logs"),
+               THREADS="1")
+    bad = subprocess.run(["bash", str(script), "base", "nonsense"], env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and "nonsense" in bad.stderr and not (tmp_path / "logs").exists()
+    r = subprocess.run(["bash", str(script), "base", "study"], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    for _ in range(300):
+        logs = list((tmp_path / "logs").glob("*.log"))
+        if logs and "== study ended" in logs[0].read_text():
+            break
+        time.sleep(0.1)
+    text = logs[0].read_text()
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    base = next(r.digest for r in load_campaign(ROOT / "configs" / "validation_study.toml").runs()
+                if r.group == "circle.base")
+    assert f"commit {head}" in text and (tmp_path / "snap" / head / "dem" / "step.py").exists()
+    assert text.index("== base") < text.index("== study")
+    assert f"--set gait.cycles=4 --set run.threads=1 --out {ROOT}/results/validation/study/runs/{base}" in text
+    assert "campaign run configs/validation_study.toml --set run.threads=1" in text

@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# Continue issue 11's long runs in the background, in the order given, from a snapshot of the current commit.
+#
+#   bash results/validation/continue.sh base drag_paper_link      # then, once the start-up rule is committed:
+#   bash results/validation/continue.sh study                      # ... and after the study:  validation
+#
+# Steps (each resumes from its checkpoint or parts, and skips what is finished; results/validation/README.md):
+#   base             the study's circle.base alone, 4 cycles (`sandswim swim ... --set gait.cycles=4`)
+#   drag_paper_link  configs/drag_paper_link.toml's drag (issue 11 item 3)
+#   study            the convergence campaign, configs/validation_study.toml
+#   validation       the comparison campaign, configs/validation.toml
+# Why a snapshot: Taichi compiles kernels from the source files when a kernel is first called, so editing dem/
+# while a run is going breaks it. The snapshot is `git archive HEAD` (uncommitted edits are not in it) under
+# $SANDSWIM_SNAPSHOTS (default /tmp/sandswim-snapshots), and its commit goes into the log's first lines and
+# PROVENANCE.md. THREADS (default 2) is run.threads (not in any digest). The job's log is
+# results/validation/logs/<date>-<steps>.log (not committed); the kill command it prints stops the running step
+# with a checkpoint of its current step (dem.simulation). DRY_RUN=1 prints the commands instead of running them.
+set -euo pipefail
+ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
+cd "$ROOT"
+[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, study, validation)" >&2; exit 2; }
+for step in "$@"; do
+  case $step in base|drag_paper_link|study|validation) ;; *) echo "$0: unknown step '$step'" >&2; exit 2;; esac
+done
+COMMIT=$(git rev-parse HEAD)
+SNAP=${SANDSWIM_SNAPSHOTS:-/tmp/sandswim-snapshots}/$COMMIT
+if [ ! -d "$SNAP" ]; then
+  mkdir -p "$SNAP.tmp" && git archive HEAD | tar -x -C "$SNAP.tmp" && mv "$SNAP.tmp" "$SNAP"
+fi
+THREADS=${THREADS:-2}
+PY="$ROOT/.venv/bin/python"
+LOGS=${SANDSWIM_LOGS:-results/validation/logs}
+mkdir -p "$LOGS"
+LOG="$LOGS/$(date -u +%Y%m%dT%H%M%SZ)-$(IFS=-; echo "$*").log"
+base_digest=$(cd "$SNAP" && PYTHONPATH="$SNAP" "$PY" -c \
+  "from validation.config import load_campaign as l; print(next(r.digest for r in l('configs/validation_study.toml').runs() if r.group == 'circle.base'))")
+
+sandswim() {
+  if [ -n "${DRY_RUN:-}" ]; then echo "sandswim $*"; return 0; fi
+  (cd "$SNAP" && PYTHONPATH="$SNAP" exec "$PY" -m validation.cli "$@")
+}
+
+run_steps() {
+  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
+  for step in "$@"; do
+    echo "== $step $(date -u +%FT%TZ)"
+    case $step in
+      base) sandswim swim configs/validation_study.toml --set gait.cycles=4 --set run.threads="$THREADS" \
+                --out "$ROOT/results/validation/study/runs/$base_digest" ;;
+      drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$THREADS" \
+                --out "$ROOT/results/validation/drag_paper_link" ;;
+      study) sandswim campaign run configs/validation_study.toml --set run.threads="$THREADS" \
+                --out "$ROOT/results/validation/study" ;;
+      validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" \
+                --out "$ROOT/results/validation/validation" ;;
+    esac
+    rc=$?
+    echo "== $step ended with status $rc at $(date -u +%FT%TZ)"
+    [ $rc -eq 0 ] || return $rc
+  done
+}
+
+export SNAP PY ROOT COMMIT THREADS base_digest DRY_RUN
+# its own process group (setsid), so that one kill reaches the run itself, which checkpoints and stops
+setsid nohup bash -c "$(declare -f sandswim run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
+echo "started $* (process group $!): log $LOG; stop with: kill -TERM -- -$!"
