@@ -78,17 +78,8 @@ def main():
     from dem.step import Engine, kick_drift
 
     if args.bed == "cache":
-        import dem.bed as bedmod
-        from dem_throughput import benchmark_bed
-        model, spec = benchmark_bed(args.particles, 0)
-        cache = bedmod.BedCache(bedmod.default_cache_dir())
-        model_json = bedmod.settling_model_json(model)
-        key = bedmod.bed_key(spec, model_json)
-        if not cache.path(key).exists():
-            raise SystemExit(f"no cached settled bed for {args.particles} particles (key {key}); run "
-                             "benchmarks/dem_throughput.py once, or use --bed fcc")
-        bed = bedmod.load_bed(cache.path(key), model_json=model_json, spec=spec)
-        parts = bed.particles
+        from dem_throughput import cached_bed
+        model, parts = cached_bed(args.particles, hint=", or use --bed fcc")
         pa = ParticleArrays(position=parts["position"], radius=parts["radius"], mass=parts["mass"],
                             velocity=parts.get("velocity"), angular_velocity=parts.get("angular_velocity"),
                             particle_id=parts.get("particle_id"))

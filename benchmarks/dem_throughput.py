@@ -106,6 +106,19 @@ def benchmark_bed(n_particles: int, seed: int = 0):
     return model, spec
 
 
+def cached_bed(n_particles: int, seed: int = 0, hint: str = "") -> tuple:
+    """(model, host particle arrays) of the settled benchmark bed from the bed cache, for the benchmarks that time
+    parts of a step (dem_step_speed, pair_designs, precision_probe); exits with a message if it is not cached."""
+    model, spec = benchmark_bed(n_particles, seed)
+    cache = bedmod.BedCache(bedmod.default_cache_dir())
+    model_json = bedmod.settling_model_json(model)
+    key = bedmod.bed_key(spec, model_json)
+    if not cache.path(key).exists():
+        raise SystemExit(f"no cached settled bed for {n_particles} particles (key {key}): run "
+                         f"benchmarks/dem_throughput.py --particles {n_particles} once{hint}")
+    return model, bedmod.load_bed(cache.path(key), model_json=model_json, spec=spec).particles
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -48,24 +48,10 @@ runtime.init("cpu", threads=args.threads)
 import taichi as ti  # noqa: E402
 
 import dem.bed as bedmod  # noqa: E402
-from dem.state import ParticleArrays, State  # noqa: E402
-from dem.step import Engine  # noqa: E402
-from dem_throughput import benchmark_bed  # noqa: E402
+from dem_throughput import cached_bed  # noqa: E402
 
-model, spec = benchmark_bed(args.particles, 0)
-cache = bedmod.BedCache(bedmod.default_cache_dir())
-model_json = bedmod.settling_model_json(model)
-key = bedmod.bed_key(spec, model_json)
-if not cache.path(key).exists():
-    raise SystemExit(f"no cached settled bed for {args.particles} particles (key {key}): run "
-                     "benchmarks/dem_throughput.py once")
-parts = bedmod.load_bed(cache.path(key), model_json=model_json, spec=spec).particles
-state = State.from_particles(ParticleArrays(position=parts["position"], radius=parts["radius"], mass=parts["mass"],
-                                            velocity=parts.get("velocity"),
-                                            angular_velocity=parts.get("angular_velocity"),
-                                            particle_id=parts.get("particle_id")))
-engine = Engine(model)
-engine.prepare(state)
+model, parts = cached_bed(args.particles)
+engine, state = bedmod.make_engine_and_state(model, parts)
 host = state.to_numpy()
 n = state.n_particles
 rng = np.random.default_rng(1)
