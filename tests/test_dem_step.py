@@ -173,7 +173,7 @@ def test_restart_is_bitwise_exact_with_mindlin_history(taichi_runtime, tangentia
 def test_body_wrench_balances_particle_forces(taichi_runtime):
     """With gravity off and no wall contact, pair forces cancel: sum F_particles = -F_body and angular
     momentum balance holds about the origin."""
-    from dem.model import Container, Model
+    from dem.model import Container
     engine, state, model = _dense_system()
     model = model.replace(gravity=(0.0, 0.0, 0.0), container=Container((-1, -1, -1), (1, 1, 1)))
     from dem.step import Engine

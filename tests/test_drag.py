@@ -323,7 +323,7 @@ def wake_drags(taichi_runtime, tmp_path_factory):
 
 
 def test_return_pass_leaves_the_first_pass_bitwise_unchanged(wake_drags):
-    (cfg_off, off, h5_off), (cfg_on, on, h5_on) = wake_drags["off"], wake_drags["on"]
+    (cfg_off, off, h5_off), (_, on, h5_on) = wake_drags["off"], wake_drags["on"]
     assert "wake" not in off and "wake" in on
     assert off["config_digest"] == cfg_off.drag_digest() == load_config(
         CONFIGS / "drag_ci.toml", {"drag": {"angles_deg": [90.0], "travel": 0.01}}).drag_digest()
