@@ -138,6 +138,12 @@ def outer_links_clearance(alpha, geometry: Geometry):
     return _rectangle_distance(back, front)
 
 
+def link_corners(g, alpha, link_length, link_width):
+    """World (x, y) of the four plan-view corners of each link box, shape (..., 3 links, 4, 2), for body pose g
+    (middle-link frame) and shape alpha."""
+    return _box_corners(link_poses(g, alpha, link_length), link_length, link_width)
+
+
 def _box_corners(poses, length, width):
     hl, hw = 0.5 * length, 0.5 * width
     local = np.array([[-hl, -hw], [hl, -hw], [hl, hw], [-hl, hw]])

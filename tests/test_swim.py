@@ -49,7 +49,8 @@ def test_clockwise_circle_swims_forward_and_counter_clockwise_backward(circle_ru
 
 def test_swim_outputs_are_complete_and_documented(circle_runs, tmp_path_factory):
     summary = circle_runs["cw"]
-    for key in ("inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter", "per_cycle", "dt"):
+    for key in ("inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter", "per_cycle", "dt",
+                "wall_clearance", "surface_heave"):
         assert key in summary
     assert 0 < summary["mean_overlap_over_diameter"] < summary["max_overlap_over_diameter"] < 0.1
     assert summary["cycles"] == 1 and len(summary["per_cycle"]) == 1
@@ -170,3 +171,29 @@ def test_surface_heave_median_ignores_a_thrown_sphere_and_falls_back_without_a_f
     assert h["per_link"]["heave_median"][0] == pytest.approx(0.003, abs=1e-15)
     h = surface_heave(pos, rad, centres, rot, half, (0.60, 0.30), 0.012, 1.0, 0.012)
     assert h["reference"] is None and h["heave_median"] is None and h["per_link"]["cover_median"][0] is not None
+
+
+def test_wall_clearance_per_cycle_is_the_closed_form_of_a_straight_robot():
+    """A straight robot sliding along +x: the nearest wall is the far end, at bed.length - (x + 3L/2); a turned one
+    (theta = 90 deg) is limited by y = width instead. Negative: through the wall (bodies do not collide with it)."""
+    from validation.runs.swim import Schedule, wall_clearance
+
+    cfg = load_config(None)
+    L, W, length, width = cfg.robot.link_length, cfg.robot.link_width, cfg.bed.length, cfg.bed.width
+    sch = Schedule(dt=1e-3, ramp_steps=10, steps_per_cycle=100, cycles=2)
+    steps = np.arange(0, 211)
+    x = length / 2 + (steps / 210.0) * (length / 2)            # the middle link's centre, to the far wall
+    pose = np.stack([x, np.full(steps.size, width / 2), np.zeros(steps.size)], 1)
+    record = {"step": steps, "pose": pose, "alpha": np.zeros((steps.size, 2))}
+    got = wall_clearance(cfg, sch, record)
+    ends = [110, 210]                                          # the last sample of each cycle is the nearest
+    expected = [length - (x[e] + 1.5 * L) for e in ends]
+    np.testing.assert_allclose(got["per_cycle"], expected, rtol=0, atol=1e-12)
+    assert got["min"] == pytest.approx(expected[-1]) and got["min"] < 0 and got["wall"] == "x=length"
+    assert got["diameters"]["min"] == pytest.approx(expected[-1] / cfg.particles.diameter)
+    turned = dict(record, pose=np.column_stack([np.full(steps.size, length / 2), np.full(steps.size, width / 2),
+                                                np.full(steps.size, math.pi / 2)]))
+    got = wall_clearance(cfg, sch, turned)
+    assert got["wall"] in ("y=0", "y=width")
+    assert got["min"] == pytest.approx(width / 2 - 1.5 * L, abs=1e-12)
+    assert got["per_cycle"][0] == pytest.approx(width / 2 - 1.5 * L, abs=1e-12)

@@ -26,7 +26,8 @@ and ``swim.h5`` in the run directory): the net displacement of each cycle, from 
 middle-link frame, in body lengths and radians (directly comparable with ``sandswim predict --frame middle``);
 their mean; the inertial number; the mean and largest particle overlaps; ``vertical`` (height and vertical forces);
 ``surface_heave`` (``surface_heave``: the free surface over each link at the end of the run against the far-field
-surface, from the final particle state; an output, not in the run digest).
+surface, from the final particle state; an output, not in the run digest); ``wall_clearance`` (the least distance
+of a link corner to a side wall, per cycle: the links do not collide with the container, see ``wall_clearance``).
 """
 
 from __future__ import annotations
@@ -414,9 +415,34 @@ def analyse(cfg, schedule, coupling, setup_info) -> dict:
                           "mean_particle_force_z": float(lift.mean()),
                           "mean_constraint_force_z": 0.0 if cfg.robot.vertical else float(weight - lift.mean()),
                           "units": "m; N (z up)"}
+    result["wall_clearance"] = wall_clearance(cfg, schedule, record)
     result.update({"dt": schedule.dt, "steps": schedule.total_steps, "steps_per_cycle": schedule.steps_per_cycle,
                    "ramp_steps": schedule.ramp_steps, **setup_info})
     return result
+
+
+def wall_clearance(cfg, schedule: Schedule, record: dict) -> dict:
+    """summary.json ``wall_clearance``: the least distance [m] from any link box corner to a side wall of the bed
+    (x = 0, x = bed.length, y = 0, y = bed.width), over the recorded samples of each cycle (``per_cycle``) and of
+    the whole run (``min``, and ``wall``: which wall). The links collide with particles only, never with the
+    container, so a negative value is a link through a wall; within a few diameters the wall shapes the flow.
+    ``diameters``: the same in particle diameters."""
+    from swimmer.geometry import link_corners
+
+    steps = np.asarray(record["step"])
+    corners = link_corners(np.asarray(record["pose"]), np.asarray(record["alpha"]), cfg.robot.link_length,
+                           cfg.robot.link_width)                           # (samples, 3, 4, 2)
+    x, y = corners[..., 0].reshape(len(steps), -1), corners[..., 1].reshape(len(steps), -1)
+    gaps = np.stack([x.min(1), cfg.bed.length - x.max(1), y.min(1), cfg.bed.width - y.max(1)], 1)  # (samples, 4)
+    per_cycle = []
+    for k in range(schedule.cycles):
+        sel = (steps >= schedule.cycle_start(k)) & (steps <= schedule.cycle_start(k + 1))
+        per_cycle.append(float(gaps[sel].min()) if sel.any() else float("nan"))
+    walls = ("x=0", "x=length", "y=0", "y=width")
+    d = cfg.particles.diameter
+    least = float(gaps.min())
+    return {"per_cycle": per_cycle, "min": least, "wall": walls[int(np.argmin(gaps.min(0)))],
+            "diameters": {"per_cycle": [c / d for c in per_cycle], "min": least / d}, "units": "m"}
 
 
 #: columns of the heave measure, in particle diameters: the settled bed's own surface rule (``dem.bed.surface_height``:
