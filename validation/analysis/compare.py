@@ -330,7 +330,9 @@ def compare_campaign(out_dir, progress=False) -> dict:
                 versus[spec["label"]] = {"spec": spec, "dem": dem, "pred": pred, "frame": frame_name}
                 continue
             other = predictors.get(spec["source"], frame_name, spec["side_only"])
-            versus[spec["label"]] = {"spec": spec, "dem": dem_cycles(d, other.frame, body_length, skip),
+            # Only the optimal frame depends on the law; in the middle and average frames the DEM is the same.
+            other_dem = dem_cycles(d, other.frame, body_length, skip) if frame_name == "optimal" else dem
+            versus[spec["label"]] = {"spec": spec, "dem": other_dem,
                                      "pred": predicted_cycle(other, gait, predictors.steps), "frame": frame_name}
         contrast_rows += _contrast_rows(entry, cfg, versus, out)
         per_run[key] = {"dem": dem, "pred": pred, "cfg": cfg, "entry": entry, "law": run_law, "contrast": versus}
