@@ -180,3 +180,23 @@ def test_bad_rft_laws_are_refused_before_any_run(tmp_path, content, words):
         (tmp_path / "law.json").write_text(content)
     problems = problems_of(text='[rft]\nlaw = "law.json"\n', tmp_path=tmp_path)
     assert len(problems) == 1 and problems[0].startswith("rft.law") and words in problems[0], problems
+
+
+def test_robot_start_x_moves_the_start_and_is_in_the_digest_only_when_set():
+    from pathlib import Path
+    from validation.runs.swim import initial_robot_state
+    study = Path(__file__).resolve().parents[1] / "configs" / "validation_study.toml"
+    # the first study base (results/validation/study/runs/9cca07c9c326d9a5) ran before the key existed: at 0 the
+    # digest is still that run's
+    first = load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=0", "gait.cycles=4"]))
+    assert first.digest() == "9cca07c9c326d9a5"
+    moved = load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=-0.05", "gait.cycles=4"]))
+    assert moved.digest() != first.digest() and moved.drag_digest() == first.drag_digest()
+    for cfg in (first, moved):
+        pose = initial_robot_state(cfg, 0.12).pose
+        assert tuple(pose) == (0.38 + cfg.robot.start_x, 0.24, 0.0)
+    # the straight robot (3 x 14.7 cm) must stay inside the 76 cm bed: |start_x| < 0.38 - 0.2205
+    load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=-0.159"]))
+    with pytest.raises(ConfigError) as info:
+        load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=0.16"]))
+    assert any("robot.start_x" in p and "0.1595" in p for p in info.value.problems), info.value.problems

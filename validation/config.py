@@ -90,6 +90,8 @@ class RobotConfig(_Section):
     friction: float = Field(0.4, ge=0)
     burial_depth: float = Field(0.055, ge=0)
     vertical: bool = False
+    start_x: float = Field(0.0, description="m: where the middle link starts along the bed's length, from the "
+                           "footprint's centre (negative: back from it, so that a forward swim has room ahead)")
 
 
 class GaitConfig(_Section):
@@ -302,14 +304,18 @@ class SwimConfig(_Section):
         (the comparison's law and frame: computed by ``validation.analysis.compare``, not by the run), [drag],
         run.threads (results are bitwise the same for any thread count), run.checkpoint_every (a resumed run
         equals an unbroken one) and run.snapshot_frames (an observer that only reads). run.output_every is in: it
-        changes the stored record."""
-        return _digest(self.resolved(), NOT_IN_RUN_DIGEST)
+        changes the stored record. robot.start_x is in only when not 0: at 0 the digest is that of a config
+        before the key existed."""
+        resolved = self.resolved()
+        if self.robot.start_x == 0:
+            del resolved["robot"]["start_x"]
+        return _digest(resolved, NOT_IN_RUN_DIGEST)
 
     def drag_digest(self) -> str:
         """The drag calibration's digest (names its folder and its parts): what changes ``run_drag``'s result,
         i.e. the bed, particles, contact laws, robot link geometry, burial and friction, the [drag] table,
-        run.dt, run.resettle_time, run.arch and the engine version; not [gait], [rft], the robot's mass or
-        vertical freedom (the dragged link is kinematic), run.threads / output_every / checkpoint_every.
+        run.dt, run.resettle_time, run.arch and the engine version; not [gait], [rft], the robot's mass,
+        vertical freedom (the dragged link is kinematic) or start (the drag places its own link), run.threads / output_every / checkpoint_every.
         drag.return_pass is in only when true: off, the digest is that of a config before the key existed."""
         resolved = self.resolved()
         if not self.drag.return_pass:
@@ -320,7 +326,7 @@ class SwimConfig(_Section):
 #: config keys a run digest leaves out: section -> None (the whole table) or the keys of the section
 NOT_IN_RUN_DIGEST = {"rft": None, "drag": None, "run": ("threads", "checkpoint_every", "snapshot_frames")}
 #: config keys the drag digest leaves out
-NOT_IN_DRAG_DIGEST = {"gait": None, "rft": None, "robot": ("total_mass", "vertical"),
+NOT_IN_DRAG_DIGEST = {"gait": None, "rft": None, "robot": ("total_mass", "vertical", "start_x"),
                       "run": ("threads", "output_every", "checkpoint_every", "snapshot_frames")}
 
 
@@ -352,6 +358,10 @@ def check_consistency(cfg: SwimConfig) -> list[str]:
     if 3 * r.link_length >= b.length:
         problems.append(f"bed.length: {b.length} m must exceed the straight robot's length "
                         f"{3 * r.link_length:.4g} m")
+    elif abs(r.start_x) + 1.5 * r.link_length >= 0.5 * b.length:
+        room = 0.5 * b.length - 1.5 * r.link_length
+        problems.append(f"robot.start_x: {r.start_x} m puts the straight robot through an end wall; allowed: "
+                        f"|start_x| < bed.length / 2 - 1.5 link_length = {room:.4g} m here")
     if r.link_width >= b.width:
         problems.append(f"bed.width: {b.width} m must exceed robot.link_width {r.link_width} m")
     if r.link_width < 4 * p.diameter - 1e-12:

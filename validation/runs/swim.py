@@ -1,7 +1,7 @@
 """One robot in one bed: couple ``swimmer.robot`` to a ``dem`` engine, record, and measure the swimming.
 
-Set-up: the robot starts straight, centred in the bed's footprint, its middle link along +x, its top
-``robot.burial_depth`` below the settled free surface; overlapping particles are removed and the bed resettles
+Set-up: the robot starts straight, centred in the bed's footprint (or ``robot.start_x`` from its centre along x),
+its middle link along +x, its top ``robot.burial_depth`` below the settled free surface; overlapping particles are removed and the bed resettles
 (``validation.runs.medium.bury``). The drive ramps smoothly from the straight shape to the gait's tau = 0 shape over
 ``gait.ramp_cycles`` periods, then runs ``gait.cycles`` cycles. The time step is the configured (or derived) one,
 shortened so that a period and the ramp are whole numbers of steps: every cycle starts exactly on a step.
@@ -85,7 +85,7 @@ def make_robot(cfg, schedule: Schedule) -> Robot:
 def initial_robot_state(cfg, surface_height: float) -> RobotState:
     b, r = cfg.bed, cfg.robot
     z = surface_height - r.burial_depth - 0.5 * r.link_height
-    return RobotState(pose=np.array([0.5 * b.length, 0.5 * b.width, 0.0]), height=float(z))
+    return RobotState(pose=np.array([0.5 * b.length + r.start_x, 0.5 * b.width, 0.0]), height=float(z))
 
 
 class RobotCoupling:
