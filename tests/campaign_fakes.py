@@ -110,3 +110,16 @@ def kinematic_run(cfg, out_dir, cache=True, progress=None, steps_per_cycle=240, 
         fh.attrs["format"] = "sandswim-swim"
     (out / "summary.json").write_text(json.dumps(summary))
     return summary
+
+
+#: wall clearance per cycle [particle diameters] of kinematic_run_near_walls, by gait (test_contrast's groups)
+NEAR_WALLS = {"cw": [30.0, 2.0], "ccw": [30.0, 30.0], "butterfly": [1.0, 30.0]}
+
+
+def kinematic_run_near_walls(cfg, out_dir, **kw):
+    """kinematic_run with summary.json's wall_clearance set from ``NEAR_WALLS`` (butterfly, else by direction)."""
+    summary = kinematic_run(cfg, out_dir, **kw)
+    key = "butterfly" if cfg.gait.name == "butterfly" else cfg.gait.direction
+    summary["wall_clearance"] = {"diameters": {"per_cycle": NEAR_WALLS[key]}}
+    (Path(out_dir) / "summary.json").write_text(json.dumps(summary))
+    return summary

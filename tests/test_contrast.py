@@ -321,3 +321,30 @@ def test_dem_means_leave_out_the_start_up_cycles(tmp_path):
     assert later["skipped"] == 1
     # a run with no more cycles than the skip keeps them all (and says so)
     assert dem_cycles(tmp_path, MiddleFrame(), body_length, skip_cycles=4)["skipped"] == 0
+    # cycles from the first one near a wall are left out (validation.runs.swim.cycles_clear_of_walls)
+    clear = dem_cycles(tmp_path, MiddleFrame(), body_length, skip_cycles=1, clear_cycles=3)
+    assert clear["used"] == (1, 3) and clear["mean"][0] == pytest.approx(1.0 / body_length)
+    early = dem_cycles(tmp_path, MiddleFrame(), body_length, clear_cycles=2)
+    assert early["used"] == (0, 2) and early["mean"][0] == pytest.approx(0.75 / body_length)
+    np.testing.assert_allclose(early["per_cycle"], every["per_cycle"])  # every cycle is still recorded
+
+
+def test_runs_near_a_wall_are_cut_or_refused_in_the_comparison(tmp_path):
+    """summary.json wall_clearance (campaign_fakes.NEAR_WALLS): cw passes 2 diameters from a wall in its second
+    cycle (its mean is its first), the butterfly in its first (no clear cycle: a row without DEM values), ccw stays
+    clear."""
+    law_files(tmp_path)
+    cfg = tmp_path / "walls.toml"
+    cfg.write_text(f'[campaign]\nname = "walls"\nlaw = "plastic-6mm"\n{FAST}{GROUPS}')
+    out = tmp_path / "out"
+    run_campaign(load_campaign(cfg), out, run_function=campaign_fakes.kinematic_run_near_walls, progress=False,
+                 source=cfg.name)
+    rows = {r["group"]: r for r in read_summary_csv(out / "comparison" / "summary.csv")}
+    assert rows["cw"]["cycles_used"] == "1" and rows["ccw"]["cycles_used"] == "2"
+    assert rows["fly"]["status"].startswith("wall-limited (within 5 diameters of a wall from cycle 1)")
+    assert rows["fly"]["dem_x"] == ""
+    # the kinematic 'DEM' repeats one cycle: the cut leaves cw's mean unchanged, equal to ccw's mirror image
+    assert float(rows["cw"]["dem_x"]) == pytest.approx(-float(rows["ccw"]["dem_x"]), rel=1e-9)
+    with h5py.File(out / "comparison" / "comparison.h5") as f:
+        used = {f["runs"][k].attrs["group"]: list(f["runs"][k]["dem"].attrs["cycles_used"]) for k in f["runs"]}
+    assert used == {"cw": [0, 1], "ccw": [0, 2]}

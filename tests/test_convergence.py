@@ -74,8 +74,9 @@ def per_cycle_theta(ts):
     return [[0.002, 0.01, t] for t in ts]
 
 
-def fake_campaign(tmp_path, values, skip=0, tol=0.05, text=FAKE, missing=()):
-    """A campaign folder (campaign.json, runs/<digest>/summary.json) with per_cycle values by group label."""
+def fake_campaign(tmp_path, values, skip=0, tol=0.05, text=FAKE, missing=(), walls=None):
+    """A campaign folder (campaign.json, runs/<digest>/summary.json) with per_cycle values by group label;
+    walls: label -> wall clearance per cycle in particle diameters (summary.json wall_clearance), else none."""
     path = tmp_path / "c.toml"
     path.write_text(text.format(skip=skip, tol=tol))
     campaign = load_campaign(path)
@@ -91,7 +92,9 @@ def fake_campaign(tmp_path, values, skip=0, tol=0.05, text=FAKE, missing=()):
         (d / "summary.json").write_text(json.dumps({
             "config_digest": run.digest, "finished": True, "cycles": len(pc), "per_cycle": pc,
             "displacement_per_cycle": np.mean(pc, axis=0).tolist(), "inertial_number": 0.5,
-            "vertical": {"free": False, "height_start": 0.05, "height_end": 0.05, "mean_constraint_force_z": 0.3}}))
+            "vertical": {"free": False, "height_start": 0.05, "height_end": 0.05, "mean_constraint_force_z": 0.3},
+            **({"wall_clearance": {"diameters": {"per_cycle": walls[run.label()]}}}
+               if walls and run.label() in walls else {})}))
         (d / "config.json").write_text(json.dumps(run.config.resolved()))
         outcomes[run.index] = {"status": "finished"}
     write_manifest(out, build_manifest(campaign, runs, out, str(path), "rft", outcomes))
@@ -383,3 +386,31 @@ def test_the_provisional_validation_config_shares_the_study_base_runs(study):
     assert amps == [0.5, 1.0, 1.5, 2.0]
     assert sorted(r.config.gait.amplitude for r in runs.values() if r.config.gait.name == "figure8") == [0.5, 1.0]
     assert "PROVISIONAL" in (ROOT / "configs" / "validation.toml").read_text()
+
+
+def test_cycles_near_a_wall_are_left_out_with_every_later_one(tmp_path):
+    walls = {label: [30.0] * len(v) for label, v in VALUES.items()}
+    walls["circle.base"] = [20.0, 12.0, 4.9, 30.0]        # cycle 3 within 5 diameters: cycles 3 and 4 are cut
+    walls["circle.stiffness.x2"] = [4.0, 30.0]             # no clear cycle at all
+    del walls["circle.restitution.e0.9"]                   # not recorded: kept whole, and said
+    out, _ = fake_campaign(tmp_path, VALUES, walls=walls)
+    result = convergence.analyse(out)
+    assert result["wall_clearance"] == 5.0  # the config's default
+    c = result["studies"]["circle"]
+    assert c["base"]["per_cycle"] == BASE[:2] and c["base"]["mean"] == pytest.approx(0.051)
+    assert c["base"]["startup"] is None  # 2 clear cycles: too few for the start-up test
+    rows = rows_by_group(c)
+    assert rows["circle.stiffness.x2"]["status"] == "wall-limited" and np.isnan(rows["circle.stiffness.x2"]["effect"])
+    assert rows["circle.frequency.half"]["effect"] == pytest.approx(0.0561 / 0.051 - 1)
+    assert c["wall_cut"] == {"circle.base": [2, 4], "circle.stiffness.x2": [0, 2]}
+    assert c["wall_unknown"] == ["circle.restitution.e0.9"]
+    text = "\n".join(convergence.markdown_section(result, out))
+    assert "circle.base keeps 2 of 4; circle.stiffness.x2 keeps 0 of 2" in text
+    assert "not recorded (kept whole): circle.restitution.e0.9" in text
+    # a base with no clear cycle: the study says so instead of comparing
+    walls["circle.base"] = [3.0, 30.0, 30.0, 30.0]
+    (tmp_path / "b").mkdir()
+    out2, _ = fake_campaign(tmp_path / "b", VALUES, walls=walls)
+    c2 = convergence.analyse(out2)["studies"]["circle"]
+    assert c2["base"] is None and "cycle 1 of 4: no clear cycle" in c2["note"]
+    assert "no clear cycle" in "\n".join(convergence.markdown_section(convergence.analyse(out2), out2))

@@ -237,6 +237,9 @@ class ConvergenceConfig(_Section):
 
     skip_cycles: int = Field(0, ge=0, description="start-up cycles left out of every run's per-cycle mean")
     tolerance: float = Field(0.05, gt=0, lt=1, description="relative effect below which a factor is converged")
+    wall_clearance: float = Field(5.0, ge=0, description="particle diameters: a cycle in which a link corner "
+                                  "comes closer than this to a side wall (summary.json wall_clearance) is left "
+                                  "out of the convergence study and the comparison, with every later cycle")
 
 
 class CampaignSection(_Section):
@@ -252,7 +255,8 @@ class CampaignSection(_Section):
     groups: [[campaign.groups]] tables (name, set, sweeps): each group is its own cartesian product of the
         campaign's and its own sweeps, with ``set`` applied; without groups, one group of the campaign's sweeps.
     workers: runs at once (the command line's --workers wins).
-    convergence: [campaign.convergence] (``ConvergenceConfig``): skip_cycles, tolerance of a convergence study.
+    convergence: [campaign.convergence] (``ConvergenceConfig``): skip_cycles, tolerance of a convergence study,
+        wall_clearance (the least wall distance of a cycle that the convergence study and the comparison use).
     """
 
     name: str = Field("campaign", pattern=r"^[A-Za-z0-9_.-]+$")

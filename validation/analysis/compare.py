@@ -30,7 +30,11 @@ Outputs (``compare_campaign``), in ``OUT/comparison/``:
   ``dem_amplitude`` (R,), ``dem_mean`` (R, 3), ``dem_std`` (R, 3) (over cycles), ``dem_digest`` (R,) strings.
   File attributes: units, conventions, law, campaign name, format "sandswim-comparison" version 1.
 - ``summary.csv``: one row per run, columns ``SUMMARY_COLUMNS`` (relative difference (DEM - p) / |p|, empty
-  where |p| < 1e-6; dem_over_rft_* = DEM / RFT likewise).
+  where |p| < 1e-6; dem_over_rft_* = DEM / RFT likewise; cycles_used: the cycles in the DEM mean).
+Walls: a run's cycles from the first one in which a link corner comes closer than
+``[campaign.convergence].wall_clearance`` particle diameters to a side wall are left out of its mean (the links
+pass through the container's walls; near one the wall shapes the flow); a run with no clear cycle after the
+start-up is a row with status "wall-limited ..." and no DEM values.
 
 Contrast (issue 11 item 4): every finished run is also predicted with more laws (``contrast_laws``), labelled
 - ``campaign``: the comparison law itself (the rows of summary.csv again);
@@ -61,12 +65,15 @@ from swimmer import se2
 from swimmer.frames import in_frame
 from swimmer.gaits import GAITS
 
+from ..config import ConvergenceConfig
+from ..runs.swim import cycles_clear_of_walls
+
 PREDICTIONS = ("rft", "connection", "ccf")
 COMPONENTS = ("x", "y", "theta")
 SMALL = 1e-6  # |prediction| below which a relative difference is not reported
 SUMMARY_COLUMNS = (
     ["index", "group", "label", "digest", "status", "gait", "amplitude", "direction", "frequency_hz", "cycles",
-     "frame", "law"]
+     "cycles_used", "frame", "law"]
     + [f"dem_{c}" for c in COMPONENTS] + [f"dem_std_{c}" for c in COMPONENTS]
     + [f"{p}_{c}" for p in PREDICTIONS for c in COMPONENTS]
     + [f"reldiff_{p}_{c}" for p in PREDICTIONS for c in COMPONENTS]
@@ -164,12 +171,15 @@ def contrast_laws(run_law: str, contrast=()) -> list[dict]:
     return out
 
 
-def dem_cycles(run_directory, frame, body_length: float, skip_cycles: int = 0) -> dict:
+def dem_cycles(run_directory, frame, body_length: float, skip_cycles: int = 0, clear_cycles: int | None = None
+               ) -> dict:
     """The DEM run's cycles in the comparison frame (module docstring); frame: a ``swimmer.frames.Frame``.
 
     ``per_cycle`` holds every cycle; ``mean`` and ``std`` are over the cycles after the first ``skip_cycles``
     (the start-up transient, ``[campaign.convergence].skip_cycles``), or over all of them when a run has no more
-    cycles than that (``skipped`` says how many were left out)."""
+    cycles than that (``skipped`` says how many were left out), and before cycle ``clear_cycles`` (the first one
+    within the wall clearance, ``validation.runs.swim.cycles_clear_of_walls``; None: all; ``used``: the cycles
+    the mean is over)."""
     d = Path(run_directory)
     summary = json.loads((d / "summary.json").read_text())
     with h5py.File(d / "swim.h5", "r") as f:
@@ -190,11 +200,14 @@ def dem_cycles(run_directory, frame, body_length: float, skip_cycles: int = 0) -
         disps.append(h)
         nets.append(h[-1])
     per_cycle = np.array(nets)
-    skipped = int(skip_cycles) if cycles > skip_cycles else 0
-    kept = per_cycle[skipped:]
+    end = cycles if clear_cycles is None else int(clear_cycles)
+    if end < 1:
+        raise ValueError(f"{d}: no cycle clear of the walls")
+    skipped = int(skip_cycles) if end > skip_cycles else 0
+    kept = per_cycle[skipped:end]
     return {"phase": np.concatenate(phases), "cycle": np.concatenate(cycle_index), "xi": np.concatenate(xis),
             "displacement": np.concatenate(disps), "per_cycle": per_cycle, "mean": kept.mean(0),
-            "std": kept.std(0), "skipped": skipped, "summary": summary}
+            "std": kept.std(0), "skipped": skipped, "used": (skipped, end), "summary": summary}
 
 
 def predicted_cycle(predictor, gait, steps: int) -> dict:
@@ -286,7 +299,9 @@ def compare_campaign(out_dir, progress=False) -> dict:
     law = manifest["law"]
     pc = manifest["config"]["campaign"]["prediction"]
     predictors = Predictors(pc["grid"], pc["directions"], pc["steps"])
-    skip = int((manifest["config"]["campaign"].get("convergence") or {}).get("skip_cycles", 0))
+    conv = manifest["config"]["campaign"].get("convergence") or {}
+    skip = int(conv.get("skip_cycles", 0))
+    wall = float(conv.get("wall_clearance", ConvergenceConfig().wall_clearance))  # (a manifest from before it)
     contrast = _contrast_of(manifest)
     for i, source in enumerate(contrast):  # a contrast law file that is gone: an error now, not after some runs
         _loaded(source, f"campaign.prediction.contrast.{i} (in {out / 'campaign.json'})")
@@ -316,11 +331,16 @@ def compare_campaign(out_dir, progress=False) -> dict:
             rows.append(row)
             continue
         row["status"] = "finished" if entry["status"] in ("finished", "skipped", "pending") else entry["status"]
+        clear = cycles_clear_of_walls(summary, wall)
+        if clear is not None and clear <= min(skip, summary["cycles"] - 1):  # no cycle after the start-up is clear
+            row["status"] = f"wall-limited (within {wall:g} diameters of a wall from cycle {clear + 1})"
+            rows.append(row)
+            continue
         run_law, frame_name = _law_for(cfg, law), cfg["rft"]["frame"]
         predictor = predictors.get(run_law, frame_name)
         gait = _gait_of(cfg)
         body_length = 3 * cfg["robot"]["link_length"]
-        dem = dem_cycles(d, predictor.frame, body_length, skip)
+        dem = dem_cycles(d, predictor.frame, body_length, skip, clear)
         pred = predicted_cycle(predictor, gait, predictors.steps)
         key = keys[entry["index"]]
         laws = contrast_laws(run_law, contrast)
@@ -331,11 +351,12 @@ def compare_campaign(out_dir, progress=False) -> dict:
                 continue
             other = predictors.get(spec["source"], frame_name, spec["side_only"])
             # Only the optimal frame depends on the law; in the middle and average frames the DEM is the same.
-            other_dem = dem_cycles(d, other.frame, body_length, skip) if frame_name == "optimal" else dem
+            other_dem = dem_cycles(d, other.frame, body_length, skip, clear) if frame_name == "optimal" else dem
             versus[spec["label"]] = {"spec": spec, "dem": other_dem,
                                      "pred": predicted_cycle(other, gait, predictors.steps), "frame": frame_name}
         contrast_rows += _contrast_rows(entry, cfg, versus, out)
         per_run[key] = {"dem": dem, "pred": pred, "cfg": cfg, "entry": entry, "law": run_law, "contrast": versus}
+        row["cycles_used"] = dem["used"][1] - dem["used"][0]
         for i, c in enumerate(COMPONENTS):
             row[f"dem_{c}"], row[f"dem_std_{c}"] = dem["mean"][i], dem["std"][i]
             for p in PREDICTIONS:
@@ -434,6 +455,7 @@ def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict, ou
             for k in ("phase", "cycle", "xi", "displacement", "per_cycle", "mean"):
                 g[f"dem/{k}"] = r["dem"][k]
             g["dem"].attrs["skipped_cycles"] = r["dem"]["skipped"]  # start-up cycles left out of mean and std
+            g["dem"].attrs["cycles_used"] = list(r["dem"]["used"])  # [first, end): after the start-up, clear of walls
             for p in ("rft", "connection"):
                 for k, v in r["pred"][p].items():
                     g[f"{p}/{k}"] = v

@@ -56,6 +56,9 @@ import numpy as np
 
 from dem.io import atomic_path
 
+from ..config import ConvergenceConfig
+from ..runs.swim import cycles_clear_of_walls
+
 #: resolved-config keys (or key prefixes ending in ".") that are not factors: the record, cycles, the comparison
 NOT_A_FACTOR = ("gait.cycles", "run.output_every", "run.threads", "run.checkpoint_every", "run.snapshot_frames",
                 "run.arch", "rft.", "drag.")
@@ -148,8 +151,11 @@ def startup_decision(values, tolerance: float = 0.05) -> dict:
             "relative_spread": spread, "cycles_after_skip": n, "cycles": skip + n}
 
 
-def _run_data(out: Path, entry: dict, configs: dict) -> dict | None:
-    """A finished run's per-cycle values, summary and resolved config; None when it has no valid results."""
+def _run_data(out: Path, entry: dict, configs: dict, wall_clearance: float = 0.0) -> dict | None:
+    """A finished run's per-cycle values, summary and resolved config; None when it has no valid results.
+    Only the cycles before the first one closer than ``wall_clearance`` particle diameters to a side wall are
+    kept (``validation.runs.swim.cycles_clear_of_walls``); ``wall_cut``: (cycles clear, cycles run) when some were
+    cut, else None."""
     d = out / entry["dir"]
     try:
         summary = json.loads((d / "summary.json").read_text())
@@ -167,7 +173,11 @@ def _run_data(out: Path, entry: dict, configs: dict) -> dict | None:
         cfg = json.loads((d / "config.json").read_text())
     if cfg is None:
         return None
-    return {"per_cycle": np.asarray(per_cycle, float).reshape(-1, 3), "summary": summary, "config": cfg}
+    per_cycle = np.asarray(per_cycle, float).reshape(-1, 3)
+    clear = cycles_clear_of_walls(summary, wall_clearance)
+    wall_cut = (clear, per_cycle.shape[0]) if clear is not None and clear < per_cycle.shape[0] else None
+    return {"per_cycle": per_cycle[:clear], "summary": summary, "config": cfg, "wall_cut": wall_cut,
+            "wall_known": clear is not None}
 
 
 def find_studies(manifest: dict) -> dict:
@@ -228,6 +238,16 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
     result["component"] = comp_name
     bpc = base["per_cycle"]
     n_base = bpc.shape[0] - skip
+    result["wall_cut"] = {e["label"]: list(r["wall_cut"]) for e in [base_entry, *study["seeds"], *study["factors"]]
+                          if (r := runs.get(e["index"])) is not None and r["wall_cut"] is not None}
+    result["wall_unknown"] = [e["label"] for e in [base_entry, *study["seeds"], *study["factors"]]
+                              if (r := runs.get(e["index"])) is not None and not r["wall_known"]]
+    if n_base < 1 and base["wall_cut"] is not None:
+        result["note"] = (f"the base run {base_entry['index']} ({base_entry['label']}) comes within the wall "
+                          f"clearance in cycle {base['wall_cut'][0] + 1} of {base['wall_cut'][1]}: no clear cycle "
+                          f"after the {skip} start-up cycles")
+        result["component"] = None
+        return result
     if n_base < 1:
         raise ValueError(f"convergence study {name!r}: the base run has {bpc.shape[0]} cycles and "
                          f"campaign.convergence.skip_cycles is {skip}: no cycle is left")
@@ -287,6 +307,9 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
                "effect": float("nan"), "verdict": "no data"}
         if r is not None:
             n = min(n_base, r["per_cycle"].shape[0] - skip)
+            if n < 1 and r["wall_cut"] is not None:
+                row.update({"status": "wall-limited", "verdict": f"no data (within the wall clearance from "
+                                                                 f"cycle {r['wall_cut'][0] + 1})"})
             if n >= 1:
                 varies = varied_keys(r["config"], base["config"])
                 value = window_mean(r["per_cycle"], comp, skip, n)
@@ -350,9 +373,10 @@ def analyse(out_dir) -> dict | None:
         return None
     conv = manifest["config"]["campaign"].get("convergence") or {}
     skip, tolerance = int(conv.get("skip_cycles", 0)), float(conv.get("tolerance", 0.05))
+    wall = float(conv.get("wall_clearance", ConvergenceConfig().wall_clearance))  # (a manifest from before it)
     configs = campaign_run_configs(manifest)
-    runs = {e["index"]: _run_data(out, e, configs) for e in manifest["runs"]}
-    return {"campaign": manifest["name"], "skip_cycles": skip, "tolerance": tolerance,
+    runs = {e["index"]: _run_data(out, e, configs, wall) for e in manifest["runs"]}
+    return {"campaign": manifest["name"], "skip_cycles": skip, "tolerance": tolerance, "wall_clearance": wall,
             "studies": {name: analyse_study(name, s, runs, skip, tolerance) for name, s in studies.items()}}
 
 
@@ -481,6 +505,15 @@ def _vertical_line(st: dict) -> str:
     return text + "."
 
 
+def _wall_line(study: dict, result: dict) -> str:
+    margin = f"{result.get('wall_clearance', ConvergenceConfig().wall_clearance):g} particle diameters"
+    cut, unknown = study.get("wall_cut") or {}, study.get("wall_unknown") or []
+    text = (f"- Walls: cycles from the first one closer than {margin} to a side wall are left out: "
+            + "; ".join(f"{label} keeps {a} of {b}" for label, (a, b) in cut.items()) if cut else
+            f"- Walls: every link corner stayed at least {margin} from the side walls in every cycle used")
+    return text + (f"; wall clearance not recorded (kept whole): {', '.join(unknown)}." if unknown else ".")
+
+
 def markdown_section(result: dict, out: Path) -> list[str]:
     """The report's "Convergence" section (lines of markdown)."""
     lines = ["## Convergence", "",
@@ -506,7 +539,8 @@ def markdown_section(result: dict, out: Path) -> list[str]:
                      f"{_size(b['startup']['relative_spread'])} a cycle)." if b.get("startup") else "."),
                   f"- Noise floor ({nz['window_cycles']}-cycle means): seeds {_size(nz['seed_std_relative'])} "
                   f"(bed seeds {st['seeds']['seeds']}), cycles {_size(nz['cycle_std_error_relative'])} -> "
-                  f"{_size(nz['floor'])} (from {nz['from']}).", ""]
+                  f"{_size(nz['floor'])} (from {nz['from']})."]
+        lines += [_wall_line(st, result), ""]
         lines += ["| group | varies | cycles | effect | interaction | verdict |", "|---|---|---|---|---|---|"]
         for r in st["factors"]:
             inter = (f"{_pct(r['interaction'])} (vs {' + '.join(r['combines'])})" if r.get("combines") else "")
@@ -630,7 +664,9 @@ def main(argv=None) -> int:
     a.add_argument("out")
     s = sub.add_parser("startup", help="the start-up and cycle-count rule from a finished base run's folder")
     s.add_argument("run_dir")
-    s.add_argument("--tolerance", type=float, default=0.05)
+    s.add_argument("--tolerance", type=float, default=ConvergenceConfig().tolerance)
+    s.add_argument("--wall-clearance", type=float, default=ConvergenceConfig().wall_clearance,
+                   help="particle diameters: cycles from the first one closer to a side wall are left out")
     args = p.parse_args(argv)
     try:
         if args.command == "cost":
@@ -645,8 +681,11 @@ def main(argv=None) -> int:
             cfg = json.loads((Path(args.run_dir) / "config.json").read_text())
             comp = study_component(cfg["gait"]["name"])
             values = np.asarray(summary["per_cycle"], float)[:, COMPONENTS.index(comp)]
-            decision = startup_decision(values, args.tolerance)
-            print(json.dumps({"component": comp, "per_cycle": values.tolist(), **decision}, indent=2))
+            clear = cycles_clear_of_walls(summary, args.wall_clearance)
+            decision = startup_decision(values[:clear], args.tolerance)
+            print(json.dumps({"component": comp, "per_cycle": values.tolist(),
+                              "cycles_clear_of_walls": len(values) if clear is None else clear,
+                              "wall_clearance_recorded": clear is not None, **decision}, indent=2))
         else:
             res = write_convergence(args.out)
             if res is None:

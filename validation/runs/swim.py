@@ -445,6 +445,19 @@ def wall_clearance(cfg, schedule: Schedule, record: dict) -> dict:
             "diameters": {"per_cycle": [c / d for c in per_cycle], "min": least / d}, "units": "m"}
 
 
+def cycles_clear_of_walls(summary: dict, min_diameters: float) -> int | None:
+    """How many leading cycles of a run keep every link corner at least ``min_diameters`` particle diameters from
+    the side walls (summary.json ``wall_clearance.diameters.per_cycle``): the first cycle closer than that and
+    every later one are wall-driven (the walls shape the flow and the links pass through them unhindered; once
+    the wall has shaped the bed's state, later cycles inherit it). None: the summary has no wall_clearance (a
+    run from before it was recorded), so nothing can be said."""
+    per_cycle = ((summary.get("wall_clearance") or {}).get("diameters") or {}).get("per_cycle")
+    if per_cycle is None:
+        return None
+    close = [k for k, c in enumerate(per_cycle) if not c >= min_diameters]  # (nan: no samples: not clear)
+    return close[0] if close else len(per_cycle)
+
+
 #: columns of the heave measure, in particle diameters: the settled bed's own surface rule (``dem.bed.surface_height``:
 #: the highest sphere top in 2d x 2d columns), so the far-field surface compares with the bed's initial one
 HEAVE_COLUMN_DIAMETERS = 2.0
