@@ -414,3 +414,15 @@ def test_cycles_near_a_wall_are_left_out_with_every_later_one(tmp_path):
     c2 = convergence.analyse(out2)["studies"]["circle"]
     assert c2["base"] is None and "cycle 1 of 4: no clear cycle" in c2["note"]
     assert "no clear cycle" in "\n".join(convergence.markdown_section(convergence.analyse(out2), out2))
+
+
+def test_the_cost_command_takes_overrides(capsys):
+    assert convergence.main(["cost", str(STUDY), "--json"]) == 0
+    two = json.loads(capsys.readouterr().out)
+    assert convergence.main(["cost", str(STUDY), "--json", "--set", "gait.cycles=3"]) == 0
+    three = json.loads(capsys.readouterr().out)
+    rows2, rows3 = {r["label"]: r for r in two["rows"]}, {r["label"]: r for r in three["rows"]}
+    assert rows3["circle.base"] == rows2["circle.base"]  # the base sets its own 4 cycles
+    seed = "circle.seeds bed.seed=1"
+    assert rows3[seed]["particle_steps"] - rows2[seed]["particle_steps"] == \
+        rows2[seed]["n_particles"] * rows2[seed]["steps_per_cycle"]  # one more cycle

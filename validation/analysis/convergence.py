@@ -660,6 +660,8 @@ def main(argv=None) -> int:
     c.add_argument("--throughput", type=float, default=THROUGHPUT, help="particle-steps per CPU-second per core")
     c.add_argument("--cores", type=int, default=2)
     c.add_argument("--json", action="store_true")
+    c.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a key of the config (e.g. gait.cycles=3: every run but those whose group sets it)")
     a = sub.add_parser("analyse", help="convergence.csv/json and figures of a campaign folder")
     a.add_argument("out")
     s = sub.add_parser("startup", help="the start-up and cycle-count rule from a finished base run's folder")
@@ -670,8 +672,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         if args.command == "cost":
-            from ..config import load_campaign
-            cost = campaign_cost(load_campaign(args.config), args.throughput, args.cores)
+            from ..config import load_campaign, parse_overrides
+            cost = campaign_cost(load_campaign(args.config, parse_overrides(args.set)), args.throughput, args.cores)
             if args.json:
                 print(json.dumps(cost, indent=2))
             else:
