@@ -178,7 +178,13 @@ def test_the_report_has_the_contrast_and_the_measured_paper_answers(contrast_cam
     report = (out / "report.md").read_text()
     assert "## Contrast" in report and "### The paper's contrast, measured" in report
     assert "Unit circle, run 0 (cw: cw circle, middle frame)" in report and "Butterfly, run 2" in report
-    assert report.count("| 0: ") == len(LABELS)  # one table row per law for run 0
+    contrast, evidence = report.split("## Evidence")
+    assert contrast.count("| 0: ") == len(LABELS)  # one table row per law for run 0
+    assert "### The agreement question, measured" in contrast
+    assert "- Agreement with the comparison law (goal: circles up to 1 rad" in contrast
+    assert "- Agreement with its side law alone (no end faces)" in contrast
+    table = evidence.split("## Figures")[0]
+    assert all(table.count(f"| {i}: ") == 1 for i in range(3))  # one evidence row per run
 
 
 def rows_for(index, gait, amplitude, direction, x_by_label, dem_x, dem_std=0.001):

@@ -538,6 +538,69 @@ def _forward(row, key="x"):
     return -x if row["gait"] == "circle" and row["direction"] == "ccw" else x
 
 
+#: issue 11 item 6's goal: DEM within 15 % of the DEM-calibrated RFT for circles up to 1 rad, the sign right for
+#: every gait, the figure-eight's rotation within 15 %
+AGREEMENT_TOLERANCE = 0.15
+AGREEMENT_CIRCLE_MAX_AMPLITUDE = 1.0
+
+
+def main_component(gait_name: str) -> str:
+    """The component a gait is judged by: theta for the figure-eight (it turns in place), x otherwise."""
+    return "theta" if gait_name == "figure8" else "x"
+
+
+def paper_agreement(rows) -> dict:
+    """Issue 11 item 6's agreement question measured from contrast.csv's rows (strings or numbers), for the
+    comparison law (label ``campaign``) and, where it has end faces, its side law alone (``campaign_side_only``):
+    per run and prediction, the gait's main component (``main_component``) of the DEM and of the prediction, their
+    relative difference, whether the signs agree, and whether the 15 % goal applies (circles up to 1 rad: x;
+    figure-eights: theta) and holds. Returns {runs: [...], summary: {label: {prediction: counts}}, statements}."""
+    runs, summary = [], {}
+    for r in rows:
+        label = r["law_label"]
+        if label not in (CAMPAIGN_LABEL, SIDE_LABEL):
+            continue
+        comp = main_component(r["gait"])
+        dem, pred = _num(r[f"dem_{comp}"]), _num(r[comp])
+        rel = (dem - pred) / abs(pred) if abs(pred) > SMALL else float("nan")
+        goal = ((r["gait"] == "circle" and _num(r["amplitude"]) <= AGREEMENT_CIRCLE_MAX_AMPLITUDE + 1e-9)
+                or r["gait"] == "figure8")
+        entry = {"index": int(r["index"]), "label": r["label"], "gait": r["gait"], "amplitude": _num(r["amplitude"]),
+                 "law_label": label, "prediction": r["prediction"], "component": comp, "dem": dem,
+                 "dem_std": _num(r[f"dem_std_{comp}"]), "predicted": pred, "reldiff": rel,
+                 "sign_right": bool(np.sign(dem) == np.sign(pred)), "goal_applies": goal,
+                 "within_goal": bool(goal and np.isfinite(rel) and abs(rel) <= AGREEMENT_TOLERANCE)}
+        runs.append(entry)
+        c = summary.setdefault(label, {}).setdefault(r["prediction"], {"runs": 0, "sign_right": 0, "goal_runs": 0,
+                                                                        "within_goal": 0})
+        c["runs"] += 1
+        c["sign_right"] += entry["sign_right"]
+        c["goal_runs"] += goal
+        c["within_goal"] += entry["within_goal"]
+    statements = []
+    if not runs:
+        statements.append("Agreement: no finished run.")
+    names = {CAMPAIGN_LABEL: "the comparison law", SIDE_LABEL: "its side law alone (no end faces)"}
+    for label, per in summary.items():
+        parts = [f"{_PRED_NAMES[p]}: {c['within_goal']} of {c['goal_runs']} within "
+                 f"{100 * AGREEMENT_TOLERANCE:g} %, sign right in {c['sign_right']} of {c['runs']}"
+                 for p, c in per.items()]
+        statements.append(f"Agreement with {names[label]} (goal: circles up to {AGREEMENT_CIRCLE_MAX_AMPLITUDE:g} "
+                          f"rad in x and figure-eights in theta within {100 * AGREEMENT_TOLERANCE:g} %, the sign "
+                          f"right for every gait): " + "; ".join(parts) + ".")
+    misses = [e for e in runs if e["law_label"] == CAMPAIGN_LABEL and e["prediction"] == "rft"
+              and (not e["sign_right"] or (e["goal_applies"] and not e["within_goal"]))]
+    for e in misses:
+        statements.append(f"Miss: run {e['index']} ({e['label']}), {e['component']} DEM {e['dem']:.4g} +- "
+                          f"{e['dem_std']:.2g} vs nonlinear RFT {e['predicted']:.4g} ({_pct_text(e['reldiff'])}"
+                          f"{'' if e['sign_right'] else ', wrong sign'}).")
+    return {"runs": runs, "summary": summary, "statements": statements}
+
+
+def _pct_text(rel: float) -> str:
+    return f"{100 * rel:+.1f} %" if np.isfinite(rel) else "no relative difference: |prediction| ~ 0"
+
+
 def paper_contrast(rows) -> dict:
     """Issue 11 item 6's contrast questions measured from contrast.csv's rows (strings or numbers):
 

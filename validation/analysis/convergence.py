@@ -58,6 +58,7 @@ from dem.io import atomic_path
 
 from ..config import ConvergenceConfig
 from ..runs.swim import cycles_clear_of_walls
+from .compare import main_component  # the component a study measures: theta for the figure-eight, else x
 
 #: resolved-config keys (or key prefixes ending in ".") that are not factors: the record, cycles, the comparison
 NOT_A_FACTOR = ("gait.cycles", "run.output_every", "run.threads", "run.checkpoint_every", "run.snapshot_frames",
@@ -75,11 +76,6 @@ CSV_COLUMNS = ("study", "component", "role", "group", "factor", "level", "index"
                "varies", "cycles_used", "value", "base_value", "effect", "noise_floor", "verdict", "combines",
                "interaction", "inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter",
                "mean_constraint_force_z", "height_change")
-
-
-def study_component(gait_name: str) -> str:
-    """The component a study measures: theta for the figure-eight (it turns in place), x otherwise."""
-    return "theta" if gait_name == "figure8" else "x"
 
 
 def parse_group(name: str):
@@ -233,7 +229,7 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
         result["factors"] = [{"index": e["index"], "group": e["group"], "label": e["label"],
                               "digest": e["digest"], "status": "no results"} for e in study["factors"]]
         return result
-    comp_name = study_component(base["config"]["gait"]["name"])
+    comp_name = main_component(base["config"]["gait"]["name"])
     comp = COMPONENTS.index(comp_name)
     result["component"] = comp_name
     bpc = base["per_cycle"]
@@ -681,7 +677,7 @@ def main(argv=None) -> int:
         elif args.command == "startup":
             summary = json.loads((Path(args.run_dir) / "summary.json").read_text())
             cfg = json.loads((Path(args.run_dir) / "config.json").read_text())
-            comp = study_component(cfg["gait"]["name"])
+            comp = main_component(cfg["gait"]["name"])
             values = np.asarray(summary["per_cycle"], float)[:, COMPONENTS.index(comp)]
             clear = cycles_clear_of_walls(summary, args.wall_clearance)
             decision = startup_decision(values[:clear], args.tolerance)

@@ -6,7 +6,9 @@ animation and its path beside nonlinear RFT's (``validation.analysis.swim_views`
 ``OUT/comparison/swims/<run key>/``; an animation newer than its run's snapshots.h5 is kept, since it depends on
 the run only), then writes the report, which links the figures and the data files by relative paths (the folder
 can be moved or archived whole). Its "Contrast" section: every run against each law of contrast.csv, and the
-paper's two contrast questions measured (``compare.paper_contrast``). A campaign with convergence-study groups (``<study>.base``, ...) also gets
+paper's two contrast questions and its agreement question measured (``compare.paper_contrast``,
+``compare.paper_agreement``); its "Evidence" section: how far each run and calibration is from what RFT assumes
+(``validation.analysis.evidence``). A campaign with convergence-study groups (``<study>.base``, ...) also gets
 ``validation.analysis.convergence``'s tables and figures and a "Convergence" section.
 """
 
@@ -17,7 +19,9 @@ import json
 import os
 from pathlib import Path
 
-from .compare import COMPONENTS, PREDICTIONS, compare_campaign, load_comparison, paper_contrast, read_summary_csv
+from . import evidence
+from .compare import (COMPONENTS, PREDICTIONS, compare_campaign, load_comparison, paper_agreement, paper_contrast,
+                      read_summary_csv)
 
 TABLE_COLUMNS = (["index", "label", "status", "gait", "amplitude", "direction", "frequency_hz"]
                  + [f"dem_{c}" for c in COMPONENTS] + [f"rft_{c}" for c in COMPONENTS]
@@ -67,6 +71,10 @@ def _contrast_markdown(rows) -> list[str]:
               "The paper (REFERENCE.md section 7): the granular unit circle moves the swimmer about 1.55 times as far "
               "as the viscous one; the butterfly beats every circle. Here, from the rows above:", ""]
     lines += [f"- {s}" for s in paper_contrast(rows)["statements"]] + [""]
+    lines += ["### The agreement question, measured", "",
+              "Issue 11 item 6's goal: the DEM within 15 % of the DEM-calibrated RFT for circles up to 1 rad (x) "
+              "and the figure-eight's rotation (θ), the sign right for every gait. Here, per prediction:", ""]
+    lines += [f"- {s}" for s in paper_agreement(rows)["statements"]] + [""]
     return lines
 
 
@@ -79,9 +87,11 @@ def _contrast_html(rows) -> str:
     body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in table)
     items = "".join(f"<li><code>{esc(lab)}</code>: {esc(d)}</li>" for lab, d in laws)
     said = "".join(f"<li>{esc(s)}</li>" for s in paper_contrast(rows)["statements"])
+    agree = "".join(f"<li>{esc(s)}</li>" for s in paper_agreement(rows)["statements"])
     return (f"<h2>Contrast</h2><p>Every finished run predicted with each law, in the run's rft.frame (DEM: mean ± "
             f"std over cycles; <a href='comparison/contrast.csv'>contrast.csv</a>).</p><ul>{items}</ul>"
-            f"<table border='1'><tr>{head}</tr>{body}</table><h3>The paper's contrast, measured</h3><ul>{said}</ul>")
+            f"<table border='1'><tr>{head}</tr>{body}</table><h3>The paper's contrast, measured</h3><ul>{said}</ul>"
+            f"<h3>The agreement question, measured</h3><ul>{agree}</ul>")
 
 
 def _read_contrast(out: Path) -> list[dict]:
@@ -106,6 +116,7 @@ def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) ->
               "[comparison/summary.csv](comparison/summary.csv); trajectories: "
               "[comparison/comparison.h5](comparison/comparison.h5).", ""]
     lines += _contrast_markdown(_read_contrast(out))
+    lines += evidence.markdown_section(out, manifest, rows)
     lines += ["## Figures", ""]
     for p in figures:
         rel = os.path.relpath(p, out)
@@ -158,7 +169,7 @@ def _html(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str
             f"<h1>Campaign {esc(manifest['name'])}</h1><p>Comparison law: {esc(str(manifest['law']))}. Units: BL and "
             f"rad per cycle in each run's rft.frame.</p><table border='1'><tr>{head}</tr>{body}</table>"
             f"<p><a href='comparison/summary.csv'>summary.csv</a>, <a href='comparison/comparison.h5'>"
-            f"comparison.h5</a></p>{_contrast_html(_read_contrast(out))}{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(manifest['config'], indent=2))}"
+            f"comparison.h5</a></p>{_contrast_html(_read_contrast(out))}{evidence.html_section(out, manifest, rows)}{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(manifest['config'], indent=2))}"
             f"</pre></body></html>")
 
 

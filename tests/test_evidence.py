@@ -1,0 +1,78 @@
+"""Issue 11 item 6's answers in the report: compare.paper_agreement (the 15 % and sign goals, from contrast.csv's
+rows) and validation.analysis.evidence (each run's and calibration's distance from RFT's assumptions)."""
+
+import json
+
+import pytest
+
+from validation.analysis import evidence
+from validation.analysis.compare import paper_agreement
+
+
+def row(index, gait, amplitude, label, prediction, x, dem_x, theta=0.0, dem_theta=0.0):
+    return {"index": index, "label": f"{gait}_{amplitude}", "gait": gait, "amplitude": amplitude,
+            "law_label": label, "prediction": prediction, "x": x, "dem_x": dem_x, "dem_std_x": 0.001,
+            "theta": theta, "dem_theta": dem_theta, "dem_std_theta": 0.01}
+
+
+def test_agreement_counts_the_goal_only_where_it_applies_and_the_sign_everywhere():
+    rows = [row(0, "circle", 1.0, "campaign", "rft", 0.050, 0.056),            # +12 %: within 15 %
+            row(1, "circle", 0.5, "campaign", "rft", 0.020, 0.030),            # +50 %: a miss
+            row(2, "circle", 1.5, "campaign", "rft", 0.080, 0.200),            # +150 %, but above 1 rad: no goal
+            row(3, "figure8", 1.0, "campaign", "rft", 0.0, 0.0, -0.60, -0.50),  # theta (-0.5 + 0.6) / 0.6 = +16.7 %: a miss
+            row(4, "butterfly", 1.0, "campaign", "rft", 0.10, -0.02),          # wrong sign
+            row(0, "circle", 1.0, "campaign_side_only", "rft", 0.060, 0.056),  # -6.7 %
+            row(0, "circle", 1.0, "viscous", "rft", 0.030, 0.056)]             # a contrast law: not judged
+    a = paper_agreement(rows)
+    c = a["summary"]["campaign"]["rft"]
+    assert c == {"runs": 5, "sign_right": 4, "goal_runs": 3, "within_goal": 1}
+    assert a["summary"]["campaign_side_only"]["rft"] == {"runs": 1, "sign_right": 1, "goal_runs": 1, "within_goal": 1}
+    assert "viscous" not in a["summary"]
+    by = {(e["index"], e["law_label"]): e for e in a["runs"]}
+    assert by[(0, "campaign")]["reldiff"] == pytest.approx(0.12)
+    assert by[(3, "campaign")]["component"] == "theta" and by[(3, "campaign")]["reldiff"] == pytest.approx(1 / 6)
+    assert not by[(2, "campaign")]["goal_applies"] and by[(4, "campaign")]["sign_right"] is False
+    text = " ".join(a["statements"])
+    assert "nonlinear RFT: 1 of 3 within 15 %, sign right in 4 of 5" in text
+    misses = [s for s in a["statements"] if s.startswith("Miss")]
+    assert [m.split(" (")[0] for m in misses] == ["Miss: run 1", "Miss: run 3", "Miss: run 4"]
+    assert "wrong sign" in misses[2]
+    assert paper_agreement([])["statements"] == ["Agreement: no finished run."]
+
+
+def test_evidence_reads_each_run_and_calibration(tmp_path):
+    run = tmp_path / "runs" / "abc"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({
+        "inertial_number": 0.8, "cycles": 4,
+        "wall_clearance": {"diameters": {"min": 3.2, "per_cycle": [20, 10, 3.2, 9]}},
+        "surface_heave": {"cover_nominal": 0.055, "per_link": {"cover_median": [0.05, 0.0512, 0.06]},
+                          "heave_max": 0.0317, "far_field_change": -0.0011},
+        "vertical": {"mean_particle_force_z": 1.5, "mean_constraint_force_z": 4.5}}))
+    manifest = {"runs": [{"index": 0, "dir": "runs/abc"}, {"index": 1, "dir": "runs/missing"}]}
+    rows = [{"index": "0", "label": "circle.base", "status": "finished", "dem_x": "0.1", "dem_over_rft_x": "2.2",
+             "dem_over_rft_theta": "", "cycles_used": "2"},
+            {"index": "1", "label": "pending one", "status": "pending", "dem_x": ""}]
+    runs = evidence.run_evidence(tmp_path, manifest, rows)
+    assert len(runs) == 1
+    r = runs[0]
+    assert r["middle_cover_change"] == pytest.approx(-0.0038) and r["particle_weight_share"] == pytest.approx(0.25)
+    assert r["wall_clearance_diameters"] == 3.2 and r["dem_over_rft_theta"] is None
+    cells = evidence.run_table(runs)[0]
+    assert cells[:6] == ["0: circle.base", "2.2", "", "0.8", "3.2", "2 of 4"]
+    assert cells[6:] == ["-3.8", "31.7", "-1.1", "25%"]
+
+    cal = tmp_path / "calibration" / "d1"
+    cal.mkdir(parents=True)
+    (cal / "drag_summary.json").write_text(json.dumps({
+        "law_speed": 0.04, "inertial_number": [0.05, 0.4],
+        "rate_dependence": [{"speed": 0.04, "mean_ratio_to_slowest": 1.0},
+                            {"speed": 0.3, "mean_ratio_to_slowest": 1.31}],
+        "faces": {"psi_deg": [0.0, 45.0, 90.0], "split": {"end_share_F_par": [0.65, 0.7, -4.9]}},
+        "wake": {"return_pass": True, "ratio_horizontal_min": 0.7, "ratio_horizontal_mean": 0.8,
+                 "ratio_horizontal_max": 0.9}}))
+    (said,) = evidence.calibration_statements(evidence.calibration_evidence(tmp_path))
+    assert "30 cm/s: 1.31x" in said and "psi = 0: 65%" in said and "first pass (horizontal force): 0.8" in said
+    lines = evidence.markdown_section(tmp_path, manifest, rows)
+    assert lines[0].startswith("## Evidence") and any(line.startswith("| 0: circle.base |") for line in lines)
+    assert evidence.markdown_section(tmp_path / "empty", {"runs": []}, []) == []

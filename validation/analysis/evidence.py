@@ -1,0 +1,163 @@
+"""Where RFT may miss, and why (issue 11 item 6): the measures a campaign's files hold of how far each run and each
+calibration drag is from what RFT assumes, gathered for the report's "Evidence" section.
+
+RFT assumes a quasi-static, rate-independent medium, undisturbed by the body's earlier motion, at the nominal depth,
+far from walls, with the forces of the side walls only (or of the sides and end faces, with a sandswim-law/2 law).
+Each assumption and the measure that tests it:
+
+- rate independence: each run's inertial number (summary.json ``inertial_number``, the project's upper estimate
+  U_tip / sqrt(P / rho)), and the calibration drag's forces at its faster speeds over the slowest
+  (drag_summary.json ``rate_dependence``, ``mean_ratio_to_slowest``);
+- end faces: the calibration's end faces' share of F_par at psi = 0 (``faces.split.end_share_F_par``) and the
+  Contrast section's side-law-alone rows;
+- an undisturbed bed: the calibration's return pass through its own wake over the first pass
+  (``wake.ratio_horizontal_*``, with ``drag.return_pass = true``);
+- depth: the free surface over the middle link at the end of a run (``surface_heave.per_link.cover_median`` against
+  the nominal cover, robot.burial_depth) and the far field's change since the bed settled;
+- walls: the least distance of a link corner to a side wall (``wall_clearance``) and the cycles the comparison kept;
+- support: the share of the held robot's weight the particles carry (``vertical``: the particles' mean upward force
+  over it plus the constraint's).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _load(path: Path) -> dict | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _get(d, *keys):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
+    """One dict per finished run of summary.csv's ``rows`` (with DEM values), from its summary.json; missing
+    measures are None."""
+    by_index = {e["index"]: e for e in manifest["runs"]}
+    found = []
+    for row in rows:
+        if row.get("status") != "finished" or not row.get("dem_x"):
+            continue
+        entry = by_index.get(int(row["index"]))
+        s = _load(out / entry["dir"] / "summary.json") if entry else None
+        if s is None:
+            continue
+        heave = s.get("surface_heave") or {}
+        cover = _get(heave, "per_link", "cover_median")
+        vertical = s.get("vertical") or {}
+        up, held = vertical.get("mean_particle_force_z"), vertical.get("mean_constraint_force_z")
+        found.append({
+            "index": int(row["index"]), "label": row["label"],
+            "dem_over_rft_x": _num(row.get("dem_over_rft_x")), "dem_over_rft_theta": _num(row.get("dem_over_rft_theta")),
+            "inertial_number": s.get("inertial_number"),
+            "wall_clearance_diameters": _get(s, "wall_clearance", "diameters", "min"),
+            "cycles_used": _num(row.get("cycles_used")), "cycles": s.get("cycles"),
+            "middle_cover_change": (cover[1] - heave["cover_nominal"]) if cover and "cover_nominal" in heave else None,
+            "heave_max": heave.get("heave_max"), "far_field_change": heave.get("far_field_change"),
+            "particle_weight_share": up / (up + held) if up is not None and held is not None and up + held > 0
+            else None})
+    return found
+
+
+def calibration_evidence(out: Path) -> list[dict]:
+    """One dict per calibration drag (``OUT/calibration/*/drag_summary.json``)."""
+    found = []
+    for path in sorted((out / "calibration").glob("*/drag_summary.json")):
+        d = _load(path)
+        if d is None:
+            continue
+        psi = list(_get(d, "faces", "psi_deg") or [])
+        share = _get(d, "faces", "split", "end_share_F_par")
+        found.append({
+            "folder": str(path.parent.relative_to(out)), "law_speed": d.get("law_speed"),
+            "inertial_number": d.get("inertial_number"),
+            "rate": [(r["speed"], r["mean_ratio_to_slowest"]) for r in d.get("rate_dependence") or []],
+            "end_share_F_par_psi0": share[psi.index(0.0)] if share and 0.0 in psi else None,
+            "wake_ratio": ((_get(d, "wake", "ratio_horizontal_min"), _get(d, "wake", "ratio_horizontal_mean"),
+                            _get(d, "wake", "ratio_horizontal_max")) if _get(d, "wake", "return_pass") else None)})
+    return found
+
+
+def _num(value):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return None
+    return x if np.isfinite(x) else None
+
+
+def _f(value, fmt="{:.3g}", scale=1.0):
+    return "" if value is None else fmt.format(scale * value)
+
+
+RUN_TABLE = ("run", "DEM/RFT x", "DEM/RFT θ", "inertial number", "least wall distance [d]", "cycles used",
+             "cover over the middle link - nominal [mm]", "largest heave [mm]", "far field since settling [mm]",
+             "weight the particles carry")
+
+
+def run_table(runs: list[dict]) -> list[list[str]]:
+    return [[f"{r['index']}: {r['label']}", _f(r["dem_over_rft_x"]), _f(r["dem_over_rft_theta"]),
+             _f(r["inertial_number"]), _f(r["wall_clearance_diameters"], "{:.1f}"),
+             "" if r["cycles_used"] is None else f"{int(r['cycles_used'])} of {r['cycles']}",
+             _f(r["middle_cover_change"], "{:+.1f}", 1e3), _f(r["heave_max"], "{:.1f}", 1e3),
+             _f(r["far_field_change"], "{:+.1f}", 1e3), _f(r["particle_weight_share"], "{:.0%}")] for r in runs]
+
+
+def calibration_statements(cals: list[dict]) -> list[str]:
+    said = []
+    for c in cals:
+        rate = ", ".join(f"{100 * v:g} cm/s: {m:.3g}x" for v, m in c["rate"] if v != c["law_speed"])
+        inertial = ", ".join(f"{i:.3g}" for i in (c["inertial_number"] or []))
+        wake = c["wake_ratio"]
+        said.append(
+            f"Calibration `{c['folder']}` (law speed {100 * (c['law_speed'] or 0):g} cm/s, inertial number "
+            f"{inertial or 'not recorded'}): forces at the faster speeds over the slowest: {rate or 'one speed only'}; "
+            f"end faces' share of F_par at psi = 0: {_f(c['end_share_F_par_psi0'], '{:.0%}') or 'not measured'}; "
+            + (f"return pass through its own wake / first pass (horizontal force): {wake[1]:.3g} "
+               f"(range {wake[0]:.3g} to {wake[2]:.3g})." if wake else
+               "no return pass (drag.return_pass = false): the wake's size is not measured."))
+    return said
+
+
+def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
+    runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out)
+    if not runs and not cals:
+        return []
+    lines = ["## Evidence: how far each run is from what RFT assumes", "",
+             "RFT assumes a quasi-static, rate-independent medium, undisturbed by the body's own wake, at the "
+             "nominal depth, away from walls (module `validation.analysis.evidence`). Per run: the inertial "
+             "number (upper estimate; quasi-static below about 1e-3, inertial above about 0.1), the least distance "
+             "of a link corner to a side wall in particle diameters and the cycles kept clear of the walls, the "
+             "surface over the middle link at the end against the nominal cover, and the share of the held "
+             "robot's weight the particles carry.", ""]
+    if runs:
+        lines += ["| " + " | ".join(RUN_TABLE) + " |", "|" + "---|" * len(RUN_TABLE)]
+        lines += ["| " + " | ".join(cells) + " |" for cells in run_table(runs)] + [""]
+    lines += [f"- {s}" for s in calibration_statements(cals)]
+    return lines + ([""] if cals else [])
+
+
+def html_section(out: Path, manifest: dict, rows) -> str:
+    import html as _html
+    esc = _html.escape
+    runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out)
+    if not runs and not cals:
+        return ""
+    head = "".join(f"<th>{esc(c)}</th>" for c in RUN_TABLE)
+    body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in run_table(runs))
+    said = "".join(f"<li>{esc(s)}</li>" for s in calibration_statements(cals))
+    return (f"<h2>Evidence: how far each run is from what RFT assumes</h2><table border='1'><tr>{head}</tr>{body}"
+            f"</table><ul>{said}</ul>")
