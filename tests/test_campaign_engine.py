@@ -14,8 +14,11 @@ from validation.analysis.compare import read_summary_csv
 from validation.campaign import run_campaign, run_dir
 from validation.config import load_campaign, parse_overrides
 
+# (the tiny bed leaves the links under 2 diameters from its end walls: the comparison's wall cut is off here, these
+# tests are of the campaign's paths, not of the physics)
 FAST = ["campaign.groups=[]", "campaign.name='tiny'", "campaign.prediction.grid=[-2.5, 2.5, 11]",
-        "campaign.prediction.directions=6", "campaign.prediction.steps=60", "campaign.prediction.curve_points=3"]
+        "campaign.prediction.directions=6", "campaign.prediction.steps=60", "campaign.prediction.curve_points=3",
+        "campaign.convergence.wall_clearance=0"]
 
 
 def tiny_campaign(*extra):
