@@ -206,7 +206,7 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
 
     script = ROOT / "results" / "validation" / "continue.sh"
     env = dict(os.environ, DRY_RUN="1", SANDSWIM_SNAPSHOTS=str(tmp_path / "snap"), SANDSWIM_LOGS=str(tmp_path / "logs"),
-               THREADS="1")
+               THREADS="1", WORKERS="2")
     bad = subprocess.run(["bash", str(script), "base", "nonsense"], env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "nonsense" in bad.stderr and not (tmp_path / "logs").exists()
     r = subprocess.run(["bash", str(script), "base", "study"], env=env, capture_output=True, text=True, timeout=300)
@@ -223,4 +223,5 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
     assert f"commit {head}" in text and (tmp_path / "snap" / head / "dem" / "step.py").exists()
     assert text.index("== base") < text.index("== study")
     assert f"--set gait.cycles=4 --set run.threads=1 --out {ROOT}/results/validation/study/runs/{base}" in text
-    assert "campaign run configs/validation_study.toml --set run.threads=1" in text
+    assert "campaign run configs/validation_study.toml --set run.threads=1 --workers 2" in text
+    assert "threads 1, workers 2" in text

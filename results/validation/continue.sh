@@ -12,8 +12,9 @@
 # Why a snapshot: Taichi compiles kernels from the source files when a kernel is first called, so editing dem/
 # while a run is going breaks it. The snapshot is `git archive HEAD` (uncommitted edits are not in it) under
 # $SANDSWIM_SNAPSHOTS (default /tmp/sandswim-snapshots), and its commit goes into the log's first lines and
-# PROVENANCE.md. THREADS (default 2) is run.threads (not in any digest). The job's log is
-# results/validation/logs/<date>-<steps>.log (not committed); the kill command it prints stops the running step
+# PROVENANCE.md. THREADS (default 2) is run.threads (not in any digest); WORKERS (default 1) the campaign steps'
+# runs at once (`sandswim campaign run --workers`; WORKERS=2 THREADS=1: two runs side by side, one core each).
+# The job's log is results/validation/logs/<date>-<steps>.log (not committed); the kill command it prints stops the running step
 # with a checkpoint of its current step (dem.simulation). DRY_RUN=1 prints the commands instead of running them.
 set -euo pipefail
 ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
@@ -28,6 +29,7 @@ if [ ! -d "$SNAP" ]; then
   mkdir -p "$SNAP.tmp" && git archive HEAD | tar -x -C "$SNAP.tmp" && mv "$SNAP.tmp" "$SNAP"
 fi
 THREADS=${THREADS:-2}
+WORKERS=${WORKERS:-1}
 PY="$ROOT/.venv/bin/python"
 LOGS=${SANDSWIM_LOGS:-results/validation/logs}
 mkdir -p "$LOGS"
@@ -41,7 +43,7 @@ sandswim() {
 }
 
 run_steps() {
-  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
+  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS, workers $WORKERS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
   for step in "$@"; do
     echo "== $step $(date -u +%FT%TZ)"
     case $step in
@@ -50,9 +52,9 @@ run_steps() {
       drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$THREADS" \
                 --out "$ROOT/results/validation/drag_paper_link" ;;
       study) sandswim campaign run configs/validation_study.toml --set run.threads="$THREADS" \
-                --out "$ROOT/results/validation/study" ;;
+                --workers "$WORKERS" --out "$ROOT/results/validation/study" ;;
       validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" \
-                --out "$ROOT/results/validation/validation" ;;
+                --workers "$WORKERS" --out "$ROOT/results/validation/validation" ;;
     esac
     rc=$?
     echo "== $step ended with status $rc at $(date -u +%FT%TZ)"
@@ -60,7 +62,7 @@ run_steps() {
   done
 }
 
-export SNAP PY ROOT COMMIT THREADS base_digest DRY_RUN
+export SNAP PY ROOT COMMIT THREADS WORKERS base_digest DRY_RUN
 # its own process group (setsid), so that one kill reaches the run itself, which checkpoints and stops
 setsid nohup bash -c "$(declare -f sandswim run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
 echo "started $* (process group $!): log $LOG; stop with: kill -TERM -- -$!"
