@@ -171,10 +171,25 @@ class Robot:
     drive: Drive
     vertical: bool = False
     gravity: float = GRAVITY
+    # shape_terms of the last two times asked for (a step asks for each of its two times twice): no bit changes
+    _recent: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def shape_terms(self, t):
+        """(alpha, alpha_dot, M, M_alpha) at time t (read-only arrays: they are shared between calls)."""
+        key = float(t)
+        terms = self._recent.get(key)
+        if terms is None:
+            alpha, alpha_dot = self.drive.shape(t), self.drive.shape_rate(t)
+            terms = (alpha, alpha_dot, *locked_inertia(self.geometry, alpha))
+            for a in terms:
+                a.flags.writeable = False
+            if len(self._recent) >= 2:
+                self._recent.pop(next(iter(self._recent)))
+            self._recent[key] = terms
+        return terms
 
     def body_velocity(self, pose, t, momentum_w):
-        alpha, alpha_dot = self.drive.shape(t), self.drive.shape_rate(t)
-        M, M_alpha = locked_inertia(self.geometry, alpha)
+        _, alpha_dot, M, M_alpha = self.shape_terms(t)
         mu_b = momentum_world_to_body(pose, momentum_w)
         return np.linalg.solve(M, mu_b - M_alpha @ alpha_dot)
 
@@ -204,7 +219,7 @@ class Robot:
         called between drift and force evaluation, which is what the particle contacts see).
         """
         t = state.time
-        alpha, alpha_dot = self.drive.shape(t), self.drive.shape_rate(t)
+        alpha, alpha_dot, _, _ = self.shape_terms(t)
         xi = self.body_velocity(state.pose, t, state.momentum)
         L = self.geometry.link_length
         local = np.concatenate([link_midpoints(alpha, L), link_angles(alpha)[:, None]], -1)

@@ -108,3 +108,17 @@ def test_planar_wrench_moment_about_origin():
     w = planar_wrench(np.array([[1.0, 0, 0], [0, 0, 0], [0, 0, 0]]), np.array([[0, 2.0, 0], [0, 0, 0], [1, 0, 0]]),
                       np.array([[0, 0, 0.5], [0, 0, 0], [0, 0, 0]]))
     assert np.allclose(w, [1.0, 2.0, 2.5])
+
+
+def test_shape_terms_are_the_drive_and_inertia_at_that_time_kept_for_two_times():
+    """Robot.shape_terms: a step asks for each of its two times twice; the kept arrays are the fresh ones' bits."""
+    geo = Geometry(link_length=0.05, link_width=0.024, link_height=0.024, total_mass=0.1)
+    robot = Robot(geometry=geo, drive=Drive(gait=gaits.Circle(amplitude=1.0), frequency=2.0, ramp_time=0.1))
+    for t in (0.05, 0.3, 0.05, 0.3, 0.7):  # during the ramp and after it
+        alpha, alpha_dot, M, M_alpha = robot.shape_terms(t)
+        fresh = (robot.drive.shape(t), robot.drive.shape_rate(t), *locked_inertia(geo, robot.drive.shape(t)))
+        for kept, new in zip((alpha, alpha_dot, M, M_alpha), fresh):
+            assert np.array_equal(kept, new) and not kept.flags.writeable
+        assert len(robot._recent) <= 2
+    assert list(robot._recent) == [0.3, 0.7]
+    assert robot == Robot(geometry=geo, drive=robot.drive)  # the cache is not part of the robot's identity
