@@ -326,12 +326,12 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
 
 def test_the_study_cost_is_what_its_comments_say(study):
     cost = convergence.campaign_cost(study)
-    assert cost["total_particle_steps"] == pytest.approx(5.9e11, rel=0.03)
-    assert cost["hours"] == pytest.approx(24.7, abs=0.3)
+    assert cost["total_particle_steps"] == pytest.approx(7.8e11, rel=0.03)
+    assert cost["hours"] == pytest.approx(32.9, abs=0.3)
     assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.2, abs=0.05)
     assert cost["beds"] == 15
     text = STUDY.read_text()
-    assert "about 25 hours on 2 cores" in text and "5.9e11 particle-steps" in text
+    assert "about 33 hours on" in text and "7.8e11 particle-steps" in text
 
 
 def test_drag_paper_link_config():
@@ -419,7 +419,8 @@ def test_cycles_near_a_wall_are_left_out_with_every_later_one(tmp_path):
 def test_the_cost_command_takes_overrides(capsys):
     assert convergence.main(["cost", str(STUDY), "--json"]) == 0
     two = json.loads(capsys.readouterr().out)
-    assert convergence.main(["cost", str(STUDY), "--json", "--set", "gait.cycles=3"]) == 0
+    more = f"gait.cycles={load_campaign(STUDY).gait.cycles + 1}"
+    assert convergence.main(["cost", str(STUDY), "--json", "--set", more]) == 0
     three = json.loads(capsys.readouterr().out)
     rows2, rows3 = {r["label"]: r for r in two["rows"]}, {r["label"]: r for r in three["rows"]}
     assert rows3["circle.base"] == rows2["circle.base"]  # the base sets its own 4 cycles
