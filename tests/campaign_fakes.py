@@ -48,6 +48,16 @@ def trivial_run(cfg, out_dir, cache=True, progress=None):
     return summary
 
 
+def progress_run(cfg, out_dir, cache=True, progress=None):
+    """trivial_run after 100 'steps' shown on the progress display it is given (FAKE_SLEEP seconds in all)."""
+    progress.start(0, 100, n_particles=10, dt=1e-3)
+    for step in range(10, 101, 10):
+        time.sleep(float(os.environ.get("FAKE_SLEEP", "0")) / 10)
+        progress.update(step)
+    progress.stop()
+    return trivial_run(cfg, out_dir, cache)
+
+
 def failing_run(cfg, out_dir, cache=True, progress=None):
     raise RuntimeError("this run always fails")
 

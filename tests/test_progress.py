@@ -70,3 +70,26 @@ def test_campaign_progress_lines_off_a_terminal(tmp_path, monkeypatch, capsys):
     assert any("runs done" in ln and "elapsed" in ln for ln in lines)  # the ~30 s line (0.3 s here)
     assert sum(": finished in" in ln for ln in lines) == 2
     assert lines[-1].startswith("campaign p: 2 of 2 runs finished in ")
+
+
+def test_each_run_logs_its_progress_and_the_campaign_line_names_the_runs_in_progress(tmp_path, monkeypatch, capsys):
+    import campaign_fakes
+    from validation.campaign import run_campaign, run_dir
+    from validation.config import load_campaign
+    monkeypatch.setenv("SANDSWIM_PROGRESS_INTERVAL", "0.3")
+    monkeypatch.setenv("FAKE_SLEEP", "2.0")
+    (tmp_path / "c.toml").write_text('[campaign]\nname = "q"\nsweeps = { "gait.amplitude" = [0.5, 1.0] }\n'
+                                     "[campaign.prediction]\ngrid = [-2.5, 2.5, 13]\ndirections = 8\n")
+    campaign = load_campaign(tmp_path / "c.toml")
+    run_campaign(campaign, tmp_path / "out", run_function=campaign_fakes.progress_run, compare=False, workers=2)
+    for r in campaign.runs():
+        log = (run_dir(tmp_path / "out", r) / "progress.log").read_text().splitlines()
+        assert any(ln.startswith("swim: step ") and "particle-steps/s" in ln for ln in log)
+        assert log[-1].startswith("swim: finished 100 steps")
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("campaign q:")]
+    beats = [ln for ln in lines if "runs done" in ln]
+    assert any("; run 0 [" in ln and "step " in ln for ln in beats) and any("; run 1 [" in ln for ln in beats)
+    # a second call skips both runs: no ETA from skipped runs, no run in progress
+    run_campaign(campaign, tmp_path / "out", run_function=campaign_fakes.progress_run, compare=False)
+    again = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("campaign q:")]
+    assert not any("ETA" in ln or "; run " in ln for ln in again)

@@ -13,6 +13,9 @@ Layout of a campaign folder (``sandswim campaign run CONFIG --out OUT``; default
       summary.json, swim.h5        the results (written atomically at the end: a folder with summary.json of the
                                    same digest is finished and skipped)
       error.txt                    the traceback of a failed attempt (removed when a later attempt finishes)
+      progress.log                 the run's progress lines (``dem.progress``: a line every ~30 s and a closing
+                                   one, appended by every attempt); off a terminal the campaign's own ~30 s line
+                                   names each run in progress with its latest line (``running_runs``)
   OUT/calibration/<digest>/      with ``law = "calibrate"``: ``validation.runs.drag.run_drag`` of the base config
                                  (``SwimConfig.drag_digest``: not [gait] or [rft])
   OUT/comparison/                ``validation.analysis.compare``'s data (comparison.h5, summary.csv) and figures/
@@ -60,6 +63,28 @@ from ..config import CampaignConfig, CampaignRun, SwimConfig
 from .manifest import build_manifest, recorded_law, write_manifest
 
 RUN_FUNCTION = "validation.runs.swim:run_swim"
+#: each run's progress lines, in its folder (module docstring)
+PROGRESS_LOG = "progress.log"
+
+
+def running_runs(out: Path, runs, outcomes: dict, within: float) -> list[str]:
+    """'run <index> [<label>]: <its latest progress line>' for every run not yet done whose progress.log was
+    written in the last ``within`` seconds and does not end with a closing line (the runs in progress, whichever
+    executor runs them)."""
+    now, found = time.time(), []
+    for r in runs:
+        path = run_dir(out, r) / PROGRESS_LOG
+        if r.index in outcomes or not path.exists():
+            continue
+        try:
+            if now - path.stat().st_mtime > within:
+                continue
+            lines = path.read_text().splitlines()
+        except OSError:
+            continue
+        if lines and not any(word in lines[-1] for word in (": finished ", ": stopped at ")):
+            found.append(f"run {r.index} [{r.label()}]: {lines[-1].removeprefix('swim: ')}")
+    return found
 CALIBRATION_FUNCTION = "validation.runs.drag:run_drag"
 #: the law files of a calibration, in order of preference (validation.runs.drag writes them)
 CALIBRATED_LAWS = ("drag_law_v2.json", "drag_law.json", "drag_law_tabulated.json")
@@ -232,7 +257,10 @@ def execute_run(config_data: dict, directory: str, run_function=RUN_FUNCTION, ca
             else:
                 check_checkpoint(d, digest)  # a checkpoint of another config: refused before config.json is written
                 atomic_write_text(d / "config.json", json.dumps(cfg.resolved(), indent=2))
-                summary = _resolve_function(run_function)(cfg, d, cache=cache, progress=None)
+                from dem.progress import ProgressDisplay
+                with (d / PROGRESS_LOG).open("a", buffering=1) as log:
+                    display = ProgressDisplay(enabled="log", description="swim", stream=log)
+                    summary = _resolve_function(run_function)(cfg, d, cache=cache, progress=display)
                 out["summary"] = summary
                 out["status"] = "finished" if summary.get("finished") else "unfinished"
                 if summary.get("finished"):
@@ -460,7 +488,7 @@ class CampaignProgress:
     line; nothing when disabled. enabled: None (by the terminal), True (the bar), "log" (lines), False."""
 
     def __init__(self, total: int, enabled: bool | str | None = None, description: str = "campaign",
-                 interval: float | None = None):
+                 interval: float | None = None, running=None):
         from dem.progress import log_interval
         if enabled is None:
             self.mode = "bar" if sys.stdout.isatty() else "log"
@@ -468,6 +496,8 @@ class CampaignProgress:
             self.mode = "log" if enabled == "log" else ("bar" if enabled else "off")
         self.enabled = self.mode != "off"
         self.total, self.description, self.count = total, description, 0
+        self.worked = 0  # runs done by this call (not skipped): the ETA's basis
+        self.running = running  # None or a callable(within seconds) -> lines of the runs in progress
         self.t0 = time.perf_counter()
         self.progress = None
         self._note = ""
@@ -492,17 +522,21 @@ class CampaignProgress:
         from dem.progress import _duration
         while not self._stop.wait(self.interval):
             elapsed = time.perf_counter() - self.t0
-            eta = (f", ETA {_duration(elapsed / self.count * (self.total - self.count))}" if self.count else "")
+            eta = (f", ETA {_duration(elapsed / self.worked * (self.total - self.count))} at this call's pace"
+                   if self.worked else "")
+            busy = self.running(3 * self.interval + 60) if self.running is not None else []
             self._line(f"{self.count} of {self.total} runs done, {_duration(elapsed)} elapsed{eta}"
-                       + (f" ({self._note})" if self._note else ""))
+                       + (f" ({self._note})" if self._note else "")
+                       + "".join(f"; {line}" for line in busy))
 
     def note(self, text: str):
         self._note = text
         if self.progress is not None:
             self.progress.update(self.task, note=text)
 
-    def done(self, line: str):
+    def done(self, line: str, skipped: bool = False):
         self.count += 1
+        self.worked += not skipped
         if self.progress is not None:
             self.progress.console.print(line)
             self.progress.advance(self.task)
@@ -595,7 +629,8 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
     pool = make_executor(executor, workers, scheduler)
     outcomes: dict[int, dict] = {}
     law = campaign.campaign.law
-    display = CampaignProgress(len(runs), progress, description=f"campaign {campaign.campaign.name}")
+    display = CampaignProgress(len(runs), progress, description=f"campaign {campaign.campaign.name}",
+                               running=lambda within: running_runs(out, runs, outcomes, within))
     futures: dict = {}
     closing = None
     try:
@@ -621,7 +656,7 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
             wall = result.get("wall_s")
             display.done(f"run {run.index} [{run.label()}] {run.digest}: {result['status']}"
                          + (f" in {wall:.0f} s" if wall else "") + (f" - {result['error']}" if result.get("error")
-                                                                     else ""))
+                                                                     else ""), skipped=result["status"] == "skipped")
         done = sum(o.get("status") in ("finished", "skipped") for o in outcomes.values())
         closing = f"{done} of {len(runs)} runs finished"
     except KeyboardInterrupt:
