@@ -455,8 +455,10 @@ def interrupted_message(args) -> str:
     if where is None:
         return "interrupted"
     if getattr(args, "resumable_campaign", False):
-        return (f"interrupted; finished runs in {where} are kept and every unfinished run is resumable from its "
-                "checkpoint: run the same command again")
+        held = sum(1 for _ in Path(where).glob("runs/*/checkpoint.h5"))
+        return (f"interrupted; finished runs in {where} are kept, {held} unfinished run(s) resume from their "
+                "checkpoints and the others start again (stopped before their first checkpoint; beds already in "
+                "the bed cache are kept): run the same command again")
     if (Path(where) / "checkpoint.h5").exists() or any((Path(where) / "parts").glob("*.npz")):
         return f"interrupted; the run in {where} is resumable from its checkpoint: run the same command again"
     return (f"interrupted before the run in {where} wrote its first checkpoint; the same command starts it again "
