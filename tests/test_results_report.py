@@ -224,4 +224,4 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
     assert text.index("== base") < text.index("== study")
     assert f"--set gait.cycles=4 --set run.threads=1 --out {ROOT}/results/validation/study/runs/{base}" in text
     assert "campaign run configs/validation_study.toml --set run.threads=1 --workers 2" in text
-    assert "threads 1, workers 2" in text
+    assert "threads 1 (single runs 1), workers 2" in text

@@ -12,8 +12,9 @@
 # Why a snapshot: Taichi compiles kernels from the source files when a kernel is first called, so editing dem/
 # while a run is going breaks it. The snapshot is `git archive HEAD` (uncommitted edits are not in it) under
 # $SANDSWIM_SNAPSHOTS (default /tmp/sandswim-snapshots), and its commit goes into the log's first lines and
-# PROVENANCE.md. THREADS (default 2) is run.threads (not in any digest); WORKERS (default 1) the campaign steps'
-# runs at once (`sandswim campaign run --workers`; WORKERS=2 THREADS=1: two runs side by side, one core each).
+# PROVENANCE.md. THREADS is run.threads (in no digest; default 2 for the single runs base and drag_paper_link, 1
+# for the campaigns); WORKERS the campaigns' runs at once (`sandswim campaign run --workers`, default 2): two runs
+# side by side on one core each give 1.33x the throughput of one on two threads (configs/validation_study.toml).
 # The job's log is results/validation/logs/<date>-<steps>.log (not committed); the kill command it prints stops the running step
 # with a checkpoint of its current step (dem.simulation). DRY_RUN=1 prints the commands instead of running them.
 set -euo pipefail
@@ -28,8 +29,9 @@ SNAP=${SANDSWIM_SNAPSHOTS:-/tmp/sandswim-snapshots}/$COMMIT
 if [ ! -d "$SNAP" ]; then
   mkdir -p "$SNAP.tmp" && git archive HEAD | tar -x -C "$SNAP.tmp" && mv "$SNAP.tmp" "$SNAP"
 fi
-THREADS=${THREADS:-2}
-WORKERS=${WORKERS:-1}
+SINGLE_THREADS=${THREADS:-2}
+THREADS=${THREADS:-1}
+WORKERS=${WORKERS:-2}
 PY="$ROOT/.venv/bin/python"
 LOGS=${SANDSWIM_LOGS:-results/validation/logs}
 mkdir -p "$LOGS"
@@ -43,13 +45,13 @@ sandswim() {
 }
 
 run_steps() {
-  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS, workers $WORKERS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
+  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS (single runs $SINGLE_THREADS), workers $WORKERS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
   for step in "$@"; do
     echo "== $step $(date -u +%FT%TZ)"
     case $step in
-      base) sandswim swim configs/validation_study.toml --set gait.cycles=4 --set run.threads="$THREADS" \
+      base) sandswim swim configs/validation_study.toml --set gait.cycles=4 --set run.threads="$SINGLE_THREADS" \
                 --out "$ROOT/results/validation/study/runs/$base_digest" ;;
-      drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$THREADS" \
+      drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$SINGLE_THREADS" \
                 --out "$ROOT/results/validation/drag_paper_link" ;;
       study) sandswim campaign run configs/validation_study.toml --set run.threads="$THREADS" \
                 --workers "$WORKERS" --out "$ROOT/results/validation/study" ;;
@@ -62,7 +64,7 @@ run_steps() {
   done
 }
 
-export SNAP PY ROOT COMMIT THREADS WORKERS base_digest DRY_RUN
+export SNAP PY ROOT COMMIT THREADS SINGLE_THREADS WORKERS base_digest DRY_RUN
 # its own process group (setsid), so that one kill reaches the run itself, which checkpoints and stops
 setsid nohup bash -c "$(declare -f sandswim run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
 echo "started $* (process group $!): log $LOG; stop with: kill -TERM -- -$!"
