@@ -23,7 +23,8 @@ Order within a run, for each step number s reached (s = start+1, ..., end):
    checkpoint path, the health check and a checkpoint of step s (so the run resumes from where it was stopped,
    not from the last periodic checkpoint), then the signal's own handler (KeyboardInterrupt, the CLI's
    Terminated, or the default action). The handlers are only deferred while ``run`` steps, in the main thread;
-   a second signal acts at once. A signal the process ignores (SIG_IGN) stays ignored.
+   a second SIGINT acts at once, a repeated SIGTERM changes nothing. A signal the process ignores (SIG_IGN)
+   stays ignored.
 
 The checkpoint (:mod:`dem.checkpoint`) stores ``state.to_numpy()`` and the step counter, plus
 ``extra_state``: the dict returned by the ``extra_state`` callable given to the simulation
@@ -67,8 +68,10 @@ from dem.io import check_writable_file
 def _deferred_signals(signals=(signal.SIGINT, signal.SIGTERM)):
     """While the block runs, SIGINT / SIGTERM are only recorded (yields the list of those received); on leaving
     it the previous handlers come back and the first recorded signal is raised again, so it acts as it would
-    have, only at a step boundary. A second signal inside the block acts at once (a stuck run can still be
-    stopped). Outside the main thread, or for a signal the process ignores, nothing changes."""
+    have, only at a step boundary. A second SIGINT inside the block acts at once (Ctrl-C twice still stops a
+    stuck run); a SIGTERM while a signal is pending is the same request again and changes nothing (a campaign
+    passes SIGTERM on to runs that may already have had the signal: ``validation.campaign.runner``). Outside the
+    main thread, or for a signal the process ignores, nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield []
         return
@@ -76,11 +79,12 @@ def _deferred_signals(signals=(signal.SIGINT, signal.SIGTERM)):
     previous = {}
 
     def record(signum, frame):
-        if pending:                               # the second one: act now, as the previous handler would
+        if pending and signum == signal.SIGINT:   # Ctrl-C again: act now, as the previous handler would
             signal.signal(signum, previous[signum])
             signal.raise_signal(signum)
             return
-        pending.append(signum)
+        if not pending:
+            pending.append(signum)
 
     for sig in signals:
         old = signal.getsignal(sig)

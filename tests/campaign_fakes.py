@@ -58,6 +58,24 @@ def progress_run(cfg, out_dir, cache=True, progress=None):
     return trivial_run(cfg, out_dir, cache)
 
 
+def checkpointing_run(cfg, out_dir, cache=True, progress=None):
+    """trivial_run, except that SIGTERM makes it 'checkpoint' as dem.simulation does: at its next 'step' (0.1 s),
+    taking 1 s to write checkpoint.h5, then it ends as the signal would."""
+    import signal
+    out = Path(out_dir)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    with (out / "started.txt").open("a") as fh:
+        fh.write(f"{os.getpid()}\n")
+    for _ in range(int(float(os.environ.get("FAKE_SLEEP", "0")) / 0.1)):
+        if stop:
+            time.sleep(1.0)
+            (out / "checkpoint.h5").write_text("the step it reached")
+            raise SystemExit(143)
+        time.sleep(0.1)
+    return trivial_run(cfg, out_dir, cache)
+
+
 def failing_run(cfg, out_dir, cache=True, progress=None):
     raise RuntimeError("this run always fails")
 

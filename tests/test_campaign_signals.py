@@ -58,19 +58,19 @@ LAUNCH = """
 import functools, sys
 import campaign_fakes
 import validation.campaign as vc
-vc.run_campaign = functools.partial(vc.run_campaign, run_function=campaign_fakes.trivial_run, compare=False)
+vc.run_campaign = functools.partial(vc.run_campaign, run_function=campaign_fakes.{run}, compare=False)
 from validation.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
 
-def launch(tmp_path, *extra):
+def launch(tmp_path, *extra, run="trivial_run", **popen):
     config = tmp_path / "slow.toml"
     config.write_text(CAMPAIGN)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-c", LAUNCH, "campaign", "run", str(config), "--out", str(out),
-                             *extra], env=env_with_tests(FAKE_SLEEP="120"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    proc = subprocess.Popen([sys.executable, "-c", LAUNCH.format(run=run), "campaign", "run", str(config), "--out",
+                             str(out), *extra], env=env_with_tests(FAKE_SLEEP="120"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path, **popen)
     assert wait_for(lambda: len(started_pids(out)) == 2 or proc.poll() is not None, timeout=90), \
         "the runs did not start"
     assert proc.poll() is None, proc.communicate()
@@ -99,6 +99,23 @@ def test_ctrl_c_ends_the_runs_and_says_how_to_resume(tmp_path):
     assert wait_for(lambda: not any(alive(p) for p in children), timeout=10)
     manifest = json.loads((out / "campaign.json").read_text())
     assert {r["status"] for r in manifest["runs"]} == {"interrupted"}
+
+
+@pytest.mark.parametrize("to_the_group", [True, False])
+def test_sigterm_lets_the_runs_checkpoint_before_they_end(tmp_path, to_the_group):
+    """SIGTERM to the campaign's process group (continue.sh's kill, a session's end) or to the campaign alone: each
+    run gets SIGTERM (once or twice), and is given the time to write its checkpoint before anything kills it."""
+    proc, out = launch(tmp_path, run="checkpointing_run", start_new_session=True)
+    children = started_pids(out)
+    if to_the_group:
+        os.killpg(proc.pid, signal.SIGTERM)
+    else:
+        os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert wait_for(lambda: not any(alive(p) for p in children), timeout=10)
+    assert len(list(out.glob("runs/*/checkpoint.h5"))) == 2, err
+    assert "2 unfinished run(s) resume from their checkpoints" in err
 
 
 def test_a_lock_left_by_a_dead_worker_is_taken_over(tmp_path):

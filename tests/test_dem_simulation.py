@@ -102,14 +102,23 @@ def test_a_signal_checkpoints_the_step_it_arrived_at_then_acts(tmp_path, signum)
         assert np.array_equal(value, sim2.state.to_numpy()[name]), name
 
 
-def test_a_second_signal_acts_at_once_and_an_ignored_one_stays_ignored(tmp_path):
-    previous = signal.signal(signal.SIGTERM, _raise_stopped)
+def test_a_second_ctrl_c_acts_at_once_a_repeated_sigterm_does_not_and_an_ignored_one_stays_ignored(tmp_path):
+    previous = signal.signal(signal.SIGINT, _raise_stopped)
     try:
         sim = Simulation(FakeEngine(), FakeState(20), checkpoint_path=tmp_path / "c.h5", progress=None,
-                         observers=[SignalAt(30, times=2)])
+                         observers=[SignalAt(30, signal.SIGINT, times=2)])
         with pytest.raises(Stopped):
             sim.run(100)
         assert sim.last_checkpoint_step is None and sim.step == 30   # stopped in the observer, not checkpointed
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    previous = signal.signal(signal.SIGTERM, _raise_stopped)
+    try:  # SIGTERM twice (a campaign passing on the signal its run already had): one request, checkpointed
+        sim = Simulation(FakeEngine(), FakeState(20), checkpoint_path=tmp_path / "d.h5", progress=None,
+                         observers=[SignalAt(30, times=2)])
+        with pytest.raises(Stopped):
+            sim.run(100)
+        assert sim.last_checkpoint_step == 30 and read_checkpoint(tmp_path / "d.h5").step == 30
     finally:
         signal.signal(signal.SIGTERM, previous)
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)        # a background job: SIGINT ignored

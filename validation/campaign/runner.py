@@ -31,12 +31,14 @@ Locks: a worker takes an exclusive ``flock`` on the run's lock file before it lo
 campaigns sharing an output folder never run or write the same run at once; the second waits, then finds
 the run finished and skips it. The lock file records the holder's host and pid: a lock still held although
 its recorded process on this host is dead (its descriptor leaked into another process, or a network file
-system that kept it) is stale, and is taken over. A killed campaign loses at most one checkpoint interval of
-each run (``run.checkpoint_every``); rerunning the same command resumes every unfinished run.
+system that kept it) is stale, and is taken over. A campaign killed with SIGKILL loses at most one checkpoint
+interval of each run (``run.checkpoint_every``); rerunning the same command resumes every unfinished run.
 
-Ending a campaign: Ctrl-C cancels what has not started and ends the running runs (locally: their processes;
-on dask: ``client.cancel`` and a cancel event that makes each task kill the process it started), writes the
-manifest, and the command says how to resume. Killing the campaign's process, even with ``kill -9``, never
+Ending a campaign: Ctrl-C or SIGTERM cancels what has not started and stops the running runs (locally: their
+processes; on dask: ``client.cancel`` and a cancel event that makes each task stop the process it started), each
+with SIGTERM first, so that it checkpoints the step it reached (a run that had the signal already, from Ctrl-C or
+a signal to the process group, takes the repeat as the same request), and SIGKILL after ``STOP_GRACE_S`` seconds
+(``stop_gracefully``); it writes the manifest, and the command says how to resume. Killing the campaign's process, even with ``kill -9``, never
 leaves a run running: each run process ends with its parent (``die_with_parent``: Linux
 ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` and a parent-pid watchdog thread as the fallback).
 """
@@ -294,6 +296,36 @@ def execute_calibration(config_data: dict, directory: str, calibration_function=
 
 
 # --------------------------------------------------------------------------------------------- executors
+#: seconds a run process is given after SIGTERM to write its checkpoint (``dem.simulation`` defers the signal to
+#: the next step boundary, then checkpoints; a SIGTERM it already had changes nothing) before it is killed
+STOP_GRACE_S = 120.0
+
+
+def _alive(p) -> bool:
+    return p.is_alive() if hasattr(p, "is_alive") else p.poll() is None
+
+
+def stop_gracefully(procs, grace: float = STOP_GRACE_S) -> None:
+    """Stop run processes (``multiprocessing.Process`` or ``subprocess.Popen``) so that each keeps the step it
+    reached: SIGTERM, up to ``grace`` seconds in all for them to end, then SIGKILL what is left."""
+    procs = [p for p in procs if _alive(p)]
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, ValueError):
+            pass
+    deadline = time.monotonic() + grace
+    for p in procs:
+        left = max(deadline - time.monotonic(), 0.0)
+        try:
+            p.join(left) if hasattr(p, "join") else p.wait(left)
+        except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: killed below
+            pass
+    for p in procs:
+        if _alive(p):
+            p.kill()
+
+
 def _child_main(conn, fn, args, parent_pid=None):
     if parent_pid is not None:
         die_with_parent(parent_pid)
@@ -358,13 +390,12 @@ class LocalExecutor:
         return as_completed(futures)
 
     def cancel(self, futures=()):
-        """Cancel the runs not started and end the running ones (their checkpoints stay)."""
+        """Cancel the runs not started and stop the running ones (``stop_gracefully``: each checkpoints the step
+        it reached)."""
         self.cancelled = True
         for fut in futures:
             fut.cancel()
-        for proc in list(self.processes):
-            if proc.is_alive():
-                proc.kill()
+        stop_gracefully(list(self.processes))
 
     def close(self):
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -409,7 +440,7 @@ def in_subprocess(task, config_data: dict, directory: str, function, cache=True,
         except subprocess.TimeoutExpired:
             given = None
             if _cancelled(cancel_event):
-                proc.kill()
+                stop_gracefully([proc])
                 proc.communicate()
                 raise RuntimeError("cancelled: the campaign was interrupted (the run resumes from its checkpoint)")
     proc = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
