@@ -9,6 +9,9 @@
 #   drag_paper_link  configs/drag_paper_link.toml's drag (issue 11 item 3)
 #   study            the convergence campaign, configs/validation_study.toml
 #   validation       the comparison campaign, configs/validation.toml
+#   study:N          the study's run N alone (its index in the campaign, 0-19), on THREADS (default 2) threads,
+#                    into its campaign folder exactly as the campaign would run it: to fit one run into what is
+#                    left of a session (`python -m validation.analysis.convergence cost` gives each run's steps)
 # Why a snapshot: Taichi compiles kernels from the source files when a kernel is first called, so editing dem/
 # while a run is going breaks it. The snapshot is `git archive HEAD` (uncommitted edits are not in it) under
 # $SANDSWIM_SNAPSHOTS (default /tmp/sandswim-snapshots), and its commit goes into the log's first lines and
@@ -22,7 +25,8 @@ ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 cd "$ROOT"
 [ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, study, validation)" >&2; exit 2; }
 for step in "$@"; do
-  case $step in base|drag_paper_link|study|validation) ;; *) echo "$0: unknown step '$step'" >&2; exit 2;; esac
+  case $step in base|drag_paper_link|study|validation|study:[0-9]|study:[0-9][0-9]) ;;
+    *) echo "$0: unknown step '$step'" >&2; exit 2;; esac
 done
 COMMIT=$(git rev-parse HEAD)
 SNAP=${SANDSWIM_SNAPSHOTS:-/tmp/sandswim-snapshots}/$COMMIT
@@ -44,6 +48,19 @@ sandswim() {
   (cd "$SNAP" && PYTHONPATH="$SNAP" exec "$PY" -m validation.cli "$@")
 }
 
+one_run() {  # the study's run $1 alone, as the campaign's worker would run it (validation.campaign.execute_run)
+  if [ -n "${DRY_RUN:-}" ]; then echo "study run $1 alone, $SINGLE_THREADS threads"; return 0; fi
+  (cd "$SNAP" && PYTHONPATH="$SNAP" exec "$PY" -c "
+import sys
+from validation.campaign import execute_run, run_dir
+from validation.config import load_campaign, parse_overrides
+r = load_campaign('configs/validation_study.toml', parse_overrides(['run.threads=$SINGLE_THREADS'])).runs()[$1]
+print(f'run {r.index} [{r.label()}] {r.digest} (progress: its progress.log)', flush=True)
+o = execute_run(r.config.resolved(), str(run_dir('$ROOT/results/validation/study', r)))
+print(o['status'], o.get('error') or '', flush=True)
+sys.exit(o['status'] not in ('finished', 'skipped'))")
+}
+
 run_steps() {
   echo "commit $COMMIT, snapshot $SNAP, threads $THREADS (single runs $SINGLE_THREADS), workers $WORKERS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
   for step in "$@"; do
@@ -57,6 +74,7 @@ run_steps() {
                 --workers "$WORKERS" --out "$ROOT/results/validation/study" ;;
       validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" \
                 --workers "$WORKERS" --out "$ROOT/results/validation/validation" ;;
+      study:*) one_run "${step#study:}" ;;
     esac
     rc=$?
     echo "== $step ended with status $rc at $(date -u +%FT%TZ)"
@@ -66,5 +84,5 @@ run_steps() {
 
 export SNAP PY ROOT COMMIT THREADS SINGLE_THREADS WORKERS base_digest DRY_RUN
 # its own process group (setsid), so that one kill reaches the run itself, which checkpoints and stops
-setsid nohup bash -c "$(declare -f sandswim run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
+setsid nohup bash -c "$(declare -f sandswim one_run run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
 echo "started $* (process group $!): log $LOG; stop with: kill -TERM -- -$!"
