@@ -242,6 +242,12 @@ class ConvergenceConfig(_Section):
                                   "out of the convergence study and the comparison, with every later cycle")
 
 
+def manifest_convergence(manifest: dict) -> ConvergenceConfig:
+    """The [campaign.convergence] table of a campaign manifest (campaign.json), with the defaults of the keys a
+    manifest written before they existed lacks."""
+    return ConvergenceConfig.model_validate(manifest["config"]["campaign"].get("convergence") or {})
+
+
 class CampaignSection(_Section):
     """The [campaign] table.
 

@@ -65,7 +65,7 @@ from swimmer import se2
 from swimmer.frames import in_frame
 from swimmer.gaits import GAITS
 
-from ..config import ConvergenceConfig
+from ..config import manifest_convergence
 from ..runs.swim import cycles_clear_of_walls
 
 PREDICTIONS = ("rft", "connection", "ccf")
@@ -299,9 +299,8 @@ def compare_campaign(out_dir, progress=False) -> dict:
     law = manifest["law"]
     pc = manifest["config"]["campaign"]["prediction"]
     predictors = Predictors(pc["grid"], pc["directions"], pc["steps"])
-    conv = manifest["config"]["campaign"].get("convergence") or {}
-    skip = int(conv.get("skip_cycles", 0))
-    wall = float(conv.get("wall_clearance", ConvergenceConfig().wall_clearance))  # (a manifest from before it)
+    conv = manifest_convergence(manifest)
+    skip, wall = conv.skip_cycles, conv.wall_clearance
     contrast = _contrast_of(manifest)
     for i, source in enumerate(contrast):  # a contrast law file that is gone: an error now, not after some runs
         _loaded(source, f"campaign.prediction.contrast.{i} (in {out / 'campaign.json'})")

@@ -56,7 +56,7 @@ import numpy as np
 
 from dem.io import atomic_path
 
-from ..config import ConvergenceConfig
+from ..config import ConvergenceConfig, manifest_convergence
 from ..runs.swim import cycles_clear_of_walls
 from .compare import main_component  # the component a study measures: theta for the figure-eight, else x
 
@@ -367,9 +367,8 @@ def analyse(out_dir) -> dict | None:
     studies = find_studies(manifest)
     if not studies:
         return None
-    conv = manifest["config"]["campaign"].get("convergence") or {}
-    skip, tolerance = int(conv.get("skip_cycles", 0)), float(conv.get("tolerance", 0.05))
-    wall = float(conv.get("wall_clearance", ConvergenceConfig().wall_clearance))  # (a manifest from before it)
+    conv = manifest_convergence(manifest)
+    skip, tolerance, wall = conv.skip_cycles, conv.tolerance, conv.wall_clearance
     configs = campaign_run_configs(manifest)
     runs = {e["index"]: _run_data(out, e, configs, wall) for e in manifest["runs"]}
     return {"campaign": manifest["name"], "skip_cycles": skip, "tolerance": tolerance, "wall_clearance": wall,
@@ -502,7 +501,7 @@ def _vertical_line(st: dict) -> str:
 
 
 def _wall_line(study: dict, result: dict) -> str:
-    margin = f"{result.get('wall_clearance', ConvergenceConfig().wall_clearance):g} particle diameters"
+    margin = f"{result['wall_clearance']:g} particle diameters"
     cut, unknown = study.get("wall_cut") or {}, study.get("wall_unknown") or []
     text = (f"- Walls: cycles from the first one closer than {margin} to a side wall are left out: "
             + "; ".join(f"{label} keeps {a} of {b}" for label, (a, b) in cut.items()) if cut else
