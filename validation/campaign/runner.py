@@ -38,8 +38,8 @@ Ending a campaign: Ctrl-C or SIGTERM cancels what has not started and stops the 
 processes; on dask: ``client.cancel`` and a cancel event that makes each task stop the process it started), each
 with SIGTERM first, so that it checkpoints the step it reached (a run that had the signal already, from Ctrl-C or
 a signal to the process group, takes the repeat as the same request), and SIGKILL after ``STOP_GRACE_S`` seconds
-(``stop_gracefully``); it writes the manifest, and the command says how to resume. Killing the campaign's process, even with ``kill -9``, never
-leaves a run running: each run process ends with its parent (``die_with_parent``: Linux
+(``stop_gracefully``); it writes the manifest, and the command says how to resume. Killing the campaign's
+process, even with ``kill -9``, never leaves a run running: each run process ends with its parent (``die_with_parent``: Linux
 ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` and a parent-pid watchdog thread as the fallback).
 """
 
@@ -65,31 +65,11 @@ from ..config import CampaignConfig, CampaignRun, SwimConfig
 from .manifest import build_manifest, recorded_law, write_manifest
 
 RUN_FUNCTION = "validation.runs.swim:run_swim"
-#: each run's progress lines, in its folder (module docstring)
-PROGRESS_LOG = "progress.log"
-
-
-def running_runs(out: Path, runs, outcomes: dict, within: float) -> list[str]:
-    """'run <index> [<label>]: <its latest progress line>' for every run not yet done whose progress.log was
-    written in the last ``within`` seconds and does not end with a closing line (the runs in progress, whichever
-    executor runs them)."""
-    now, found = time.time(), []
-    for r in runs:
-        path = run_dir(out, r) / PROGRESS_LOG
-        if r.index in outcomes or not path.exists():
-            continue
-        try:
-            if now - path.stat().st_mtime > within:
-                continue
-            lines = path.read_text().splitlines()
-        except OSError:
-            continue
-        if lines and not any(word in lines[-1] for word in (": finished ", ": stopped at ")):
-            found.append(f"run {r.index} [{r.label()}]: {lines[-1].removeprefix('swim: ')}")
-    return found
 CALIBRATION_FUNCTION = "validation.runs.drag:run_drag"
 #: the law files of a calibration, in order of preference (validation.runs.drag writes them)
 CALIBRATED_LAWS = ("drag_law_v2.json", "drag_law.json", "drag_law_tabulated.json")
+#: each run's progress lines, in its folder (module docstring)
+PROGRESS_LOG = "progress.log"
 EXECUTORS = ("local", "dask")
 
 
@@ -119,6 +99,26 @@ def is_finished(directory, digest: str) -> bool:
     if not isinstance(done, dict) or done.get("config_digest") != digest or not done.get("finished", True):
         return False
     return all(_readable(Path(directory) / name) for name in RESULT_FILES)
+
+
+def running_runs(out: Path, runs, outcomes: dict, within: float) -> list[str]:
+    """'run <index> [<label>]: <its latest progress line>' for every run not yet done whose progress.log was
+    written in the last ``within`` seconds and does not end with a closing line (the runs in progress, whichever
+    executor runs them)."""
+    now, found = time.time(), []
+    for r in runs:
+        path = run_dir(out, r) / PROGRESS_LOG
+        if r.index in outcomes or not path.exists():
+            continue
+        try:
+            if now - path.stat().st_mtime > within:
+                continue
+            lines = path.read_text().splitlines()
+        except OSError:
+            continue
+        if lines and not any(word in lines[-1] for word in (": finished ", ": stopped at ")):
+            found.append(f"run {r.index} [{r.label()}]: {lines[-1].removeprefix('swim: ')}")
+    return found
 
 
 def _readable(path: Path) -> bool:
