@@ -11,7 +11,7 @@ CPU seconds (all threads) are printed beside wall-clock seconds: on a shared mac
 figure. Each is timed after a warm-up (kernel compilation, first neighbour build) over a fraction of a cycle and
 extrapolated to a whole cycle: seconds_per_cycle = seconds_per_step * steps_per_cycle.
 
-    python benchmarks/swim_speed.py [--threads 2] [--steps 300] [--paper-particles 500000] [--skip-paper]
+    python benchmarks/swim_speed.py [--threads 2] [--steps 300] [--paper-particles 500000] [--skip-paper] [--breakdown]
 """
 
 import argparse
@@ -48,24 +48,50 @@ def lattice_bed(cfg, n_target):
     return particles, bed_overrides, layers * spacing
 
 
-def time_swim(cfg, bed, steps, warmup):
+def _timed(parts: dict, key: str, obj, name: str):
+    """Wrap obj.name so that its wall time adds up in parts[key]."""
+    inner = getattr(obj, name)
+
+    def wrapper(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            parts[key] += time.perf_counter() - t
+    setattr(obj, name, wrapper)
+
+
+def time_swim(cfg, bed, steps, warmup, breakdown=False):
     from dem.simulation import Simulation
     from validation.runs.swim import prepare_fresh, swim_model_and_schedule
 
     model, schedule = swim_model_and_schedule(cfg)
     engine, state, coupling, info = prepare_fresh(cfg, bed, model, schedule)
+    parts = dict.fromkeys(("coupling", "wrench_download", "pose_upload", "advance_and_set"), 0.0)
+    if breakdown:  # the coupling observer's parts (validation.runs.swim.RobotCoupling), timed in place
+        _timed(parts, "coupling", coupling, "observe")
+        _timed(parts, "advance_and_set", coupling, "_advance_and_set")
+        _timed(parts, "wrench_download", engine, "body_wrenches")
+        _timed(parts, "pose_upload", engine, "set_bodies")
     sim = Simulation(engine, state, observers=[coupling], progress=None, health_every=1000)
     sim.run(warmup)
+    for k in parts:
+        parts[k] = 0.0
     t, c = time.perf_counter(), time.process_time()
     sim.run(steps)
     seconds, cpu = time.perf_counter() - t, time.process_time() - c
     per_step = seconds / steps
+    extra = {}
+    if breakdown:
+        extra = {"ms_per_step": {"all": 1e3 * per_step, "engine": 1e3 * (seconds - parts["coupling"]) / steps,
+                                 **{k: 1e3 * v / steps for k, v in parts.items()},
+                                 "robot_dynamics": 1e3 * (parts["advance_and_set"] - parts["pose_upload"]) / steps}}
     return {"particles": state.n_particles, "steps_timed": steps, "seconds_per_step": per_step,
             "cpu_seconds_per_step": cpu / steps, "particle_steps_per_cpu_s": state.n_particles * steps / cpu,
             "load_average_1min": os.getloadavg()[0],
             "particle_steps_per_s": state.n_particles / per_step, "steps_per_cycle": schedule.steps_per_cycle,
             "dt": schedule.dt, "seconds_per_cycle": per_step * schedule.steps_per_cycle,
-            "hours_per_cycle": per_step * schedule.steps_per_cycle / 3600}
+            "hours_per_cycle": per_step * schedule.steps_per_cycle / 3600, **extra}
 
 
 def main():
@@ -75,6 +101,9 @@ def main():
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--paper-particles", type=int, default=500_000)
     p.add_argument("--skip-paper", action="store_true")
+    p.add_argument("--breakdown", action="store_true",
+                   help="also time the coupling's parts (ms per step: engine, coupling, wrench download, pose "
+                        "upload, robot dynamics)")
     args = p.parse_args()
 
     from dem import runtime
@@ -85,7 +114,7 @@ def main():
     out = {"threads": args.threads}
     small = load_config(ROOT / "configs" / "ci_small.toml", parse_overrides([f"run.threads={args.threads}"]))
     bed, _ = settled_bed(small)
-    out["small"] = time_swim(small, bed, args.steps, args.warmup)
+    out["small"] = time_swim(small, bed, args.steps, args.warmup, args.breakdown)
     if not args.skip_paper:
         paper = load_config(None, parse_overrides(["run.resettle_time=0.0"]))
         particles, bed_dims, surface = lattice_bed(paper, args.paper_particles)
