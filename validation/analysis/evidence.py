@@ -92,10 +92,9 @@ def calibration_evidence(out: Path) -> list[dict]:
 
 
 def _num(value):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return None
+    """compare's reading of a CSV cell, with None for a missing or non-finite one (the table leaves it blank)."""
+    from .compare import _num as number
+    x = number(value)
     return x if np.isfinite(x) else None
 
 
