@@ -21,10 +21,10 @@ Order within a run, for each step number s reached (s = start+1, ..., end):
    end of :meth:`Simulation.run`;
 5. a SIGINT or SIGTERM that arrived since the last event (Ctrl-C, kill, a session or batch time limit): with a
    checkpoint path, the health check and a checkpoint of step s (so the run resumes from where it was stopped,
-   not from the last periodic checkpoint), then the signal's own handler (KeyboardInterrupt, the CLI's
-   Terminated, or the default action). The handlers are only deferred while ``run`` steps, in the main thread;
-   a second SIGINT acts at once, a repeated SIGTERM changes nothing. A signal the process ignores (SIG_IGN)
-   stays ignored.
+   not from the last periodic checkpoint), the progress display's closing line ("stopped at step s"), then the
+   signal's own handler (KeyboardInterrupt, the CLI's Terminated, or the default action). The handlers are only
+   deferred while ``run`` steps, in the main thread; a second SIGINT acts at once, a repeated SIGTERM changes
+   nothing. A signal the process ignores (SIG_IGN) stays ignored.
 
 The checkpoint (:mod:`dem.checkpoint`) stores ``state.to_numpy()`` and the step counter, plus
 ``extra_state``: the dict returned by the ``extra_state`` callable given to the simulation
@@ -264,6 +264,10 @@ class Simulation:
                     if pending:
                         self.check_health(last_good)
                     self.save_checkpoint()
+                if pending and self.progress is not None:
+                    # the closing line ("stopped at step s") before the signal acts: SIGTERM's default action
+                    # ends the process at once, and the finally below would never run
+                    self.progress.stop()
         finally:
             if self.progress is not None:
                 self.progress.stop()

@@ -102,6 +102,46 @@ def test_a_signal_checkpoints_the_step_it_arrived_at_then_acts(tmp_path, signum)
         assert np.array_equal(value, sim2.state.to_numpy()[name]), name
 
 
+class RecordingProgress:
+    """A progress display that records its calls (``dem.progress.ProgressDisplay``'s interface)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def start(self, step, end, **kw):
+        self.calls.append("start")
+
+    def next_step(self, step):
+        return step + 10
+
+    def update(self, step):
+        self.calls.append("update")
+
+    def stop(self):
+        self.calls.append("stop")
+
+
+def test_a_signal_closes_the_progress_display_before_it_acts(tmp_path):
+    """The progress log's closing line ("stopped at step s") is written before the signal's handler runs: SIGTERM's
+    default action ends the process there, so a stop after it would never be logged."""
+    progress, seen = RecordingProgress(), []
+
+    def handler(signum, frame):
+        seen.append(list(progress.calls))
+        raise Stopped(signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        sim = Simulation(FakeEngine(), FakeState(20), checkpoint_path=tmp_path / "c.h5", progress=progress,
+                         observers=[SignalAt(33)])
+        with pytest.raises(Stopped):
+            sim.run(100)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert seen and seen[0][0] == "start" and seen[0][-1] == "stop"
+    assert sim.last_checkpoint_step == 33
+
+
 def test_a_second_ctrl_c_acts_at_once_a_repeated_sigterm_does_not_and_an_ignored_one_stays_ignored(tmp_path):
     previous = signal.signal(signal.SIGINT, _raise_stopped)
     try:
