@@ -326,12 +326,12 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
 
 def test_the_study_cost_is_what_its_comments_say(study):
     cost = convergence.campaign_cost(study)
-    assert cost["total_particle_steps"] == pytest.approx(7.2e11, rel=0.03)
-    assert cost["hours"] == pytest.approx(30.5, abs=0.3)
+    assert cost["total_particle_steps"] == pytest.approx(7.1e11, rel=0.03)
+    assert cost["hours"] == pytest.approx(30.0, abs=0.3)
     assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.2, abs=0.05)
     assert cost["beds"] == 15
     text = STUDY.read_text()
-    assert "31 hours on 2 cores" in text and "7.2e11 particle-steps" in text
+    assert "30 hours on 2 cores" in text and "7.1e11 particle-steps" in text
 
 
 def test_drag_paper_link_config():
