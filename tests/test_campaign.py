@@ -387,3 +387,38 @@ def test_sweeps_reach_contact_keys(tmp_path):
     c = campaign(tmp_path, 'sweeps = { "contact.particle_particle.tsuji_alpha" = ["exact", "polynomial"] }')
     assert [r.config.contact.particle_particle.tsuji_alpha for r in c.runs()] == ["exact", "polynomial"]
     assert len({r.digest for r in c.runs()}) == 2
+
+
+def test_refresh_rewrites_the_manifest_from_the_runs_on_disk(tmp_path):
+    """Runs made one at a time (continue.sh study:N) reach the manifest: finished ones by their results on disk,
+    a lost result is pending again, other statuses are kept; a rerun of the campaign then skips what is done."""
+    c = campaign(tmp_path, 'sweeps = { "gait.amplitude" = [0.5, 1.0, 1.5] }')
+    out = tmp_path / "out"
+    run_campaign(c, out, run_function=campaign_fakes.failing_run, progress=False, compare=False)
+    assert [r["status"] for r in json.loads((out / "campaign.json").read_text())["runs"]] == ["failed"] * 3
+    first, second, third = c.runs()
+    for r in (first, second):  # two runs done alone, outside the campaign
+        run_dir(out, r).mkdir(parents=True, exist_ok=True)
+        campaign_fakes.trivial_run(r.config, run_dir(out, r))
+    from validation.campaign import refresh_manifest
+    manifest = refresh_manifest(c, out, source="c.toml")
+    assert [r["status"] for r in manifest["runs"]] == ["finished", "finished", "failed"]
+    assert json.loads((out / "campaign.json").read_text()) == manifest
+    (run_dir(out, second) / "swim.h5").unlink()  # a finished run's results lost: pending, not finished
+    assert [r["status"] for r in refresh_manifest(c, out)["runs"]] == ["finished", "pending", "failed"]
+    again = run_campaign(c, out, run_function=campaign_fakes.trivial_run, progress=False, compare=False)
+    assert [r["status"] for r in again["runs"]] == ["skipped", "finished", "finished"]
+    assert len(calls(run_dir(out, first))) == 1
+
+
+def test_refresh_from_the_command_line(tmp_path):
+    config = write(tmp_path, f'[campaign]\nname = "t"\nsweeps = {{ "gait.amplitude" = [0.5, 1.0] }}\n{FAST_PREDICTION}')
+    c = load_campaign(config)
+    out = tmp_path / "out"
+    run_dir(out, c.runs()[1]).mkdir(parents=True)
+    campaign_fakes.trivial_run(c.runs()[1].config, run_dir(out, c.runs()[1]))
+    from validation.cli import main
+    assert main(["campaign", "refresh", str(config), "--out", str(out)]) == 0
+    manifest = json.loads((out / "campaign.json").read_text())
+    assert [r["status"] for r in manifest["runs"]] == ["pending", "finished"] and manifest["source"] == str(config)
+    assert main(["campaign", "refresh", str(config), "--out", str(tmp_path / "nowhere")]) == 2

@@ -427,3 +427,40 @@ def test_the_cost_command_takes_overrides(capsys):
     seed = "circle.seeds bed.seed=1"
     assert rows3[seed]["particle_steps"] - rows2[seed]["particle_steps"] == \
         rows2[seed]["n_particles"] * rows2[seed]["steps_per_cycle"]  # one more cycle
+
+
+def test_the_cycles_of_an_unfinished_run_come_from_its_checkpoint(tmp_path, capsys):
+    """A run stopped part-way (a session's end) shows its whole cycles from its checkpoint's record: a pose
+    moving along its own heading at speed u while turning at a steady rate w gives, in each cycle's starting
+    frame, the closed-form arc (sin(wT) u/w, (1 - cos(wT)) u/w, wT) per cycle; the cycle not yet ended is left
+    out. Once finished, summary.json's cycles are the answer."""
+    from dem.checkpoint import write_checkpoint
+    from validation.config import load_config, parse_overrides
+    from validation.runs.swim import swim_model_and_schedule
+
+    cfg = load_config(ROOT / "configs" / "ci_small.toml", parse_overrides(["gait.cycles=3"]))
+    _, schedule = swim_model_and_schedule(cfg)
+    out = tmp_path / "runs" / cfg.digest()
+    out.mkdir(parents=True)
+    (out / "config.json").write_text(json.dumps(cfg.resolved()))
+    u, w = 0.02, 0.4
+    steps = np.arange(0, schedule.cycle_start(2) + schedule.steps_per_cycle // 2, 7)  # 2.5 cycles + the ramp
+    steps = np.union1d(steps, [schedule.cycle_start(k) for k in range(3)])        # the record has cycle starts
+    t = steps * schedule.dt
+    pose = np.stack([np.sin(w * t) * u / w, (1 - np.cos(w * t)) * u / w, w * t], 1)
+    write_checkpoint(out / "checkpoint.h5", {"x": np.zeros((1, 3))}, step=int(steps[-1]), time=float(t[-1]),
+                     extra_state={"record": {"step": steps, "pose": pose}})
+    period = schedule.steps_per_cycle * schedule.dt
+    bl = 3 * cfg.robot.link_length
+    arc = [np.sin(w * period) * u / w / bl, (1 - np.cos(w * period)) * u / w / bl, w * period]
+    assert convergence.main(["cycles", str(out), "--skip", "1"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["finished"] is False and shown["step"] == steps[-1] and shown["cycles"] == 3
+    np.testing.assert_allclose(shown["per_cycle"], [arc, arc], rtol=1e-9, atol=1e-12)
+    assert shown["mean_after_skip"] == pytest.approx(arc[0], rel=1e-9)
+    (out / "summary.json").write_text(json.dumps({"config_digest": cfg.digest(), "finished": True,
+                                                  "per_cycle": [[0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]]}))
+    assert convergence.main(["cycles", str(out)]) == 0  # no campaign.json above it: skip 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["finished"] is True and shown["x"] == [0.1, 0.2, 0.3]
+    assert shown["mean_after_skip"] == pytest.approx(0.2)

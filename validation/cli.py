@@ -320,6 +320,22 @@ def cmd_campaign_run(args):
     return 1 if result["failed"] else 0
 
 
+def cmd_campaign_refresh(args):
+    from validation.campaign import refresh_manifest
+    from validation.campaign.runner import default_out_dir
+    from validation.config import load_campaign, parse_overrides
+
+    campaign = load_campaign(args.config, parse_overrides(args.set))
+    out = Path(args.out) if args.out else default_out_dir(campaign)
+    if not out.is_dir():
+        raise UsageError(f"--out: no such campaign folder: {out}")
+    manifest = refresh_manifest(campaign, out, source=args.config)
+    done = sum(r["status"] in ("finished", "skipped") for r in manifest["runs"])
+    print(json.dumps(manifest["runs"]) if args.json else
+          f"{out}: manifest rewritten, {done} of {len(manifest['runs'])} runs finished")
+    return 0
+
+
 def cmd_campaign_report(args):
     from validation.analysis.report import report_campaign
 
@@ -388,6 +404,13 @@ def build_parser():
     c.add_argument("--no-cache", action="store_true", help="settle fresh beds instead of using the bed cache")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=cmd_campaign_run)
+    c = csub.add_parser("refresh", help="rewrite a campaign folder's manifest from its config and the finished "
+                        "runs on disk (after runs made one at a time), running nothing")
+    c.add_argument("config", help="TOML config with a [campaign] table")
+    c.add_argument("--out", default=None, help="campaign folder (default out/campaign/<campaign.name>)")
+    c.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override any config key")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_campaign_refresh)
     c = csub.add_parser("report", help="comparisons, figures and report of a campaign folder")
     c.add_argument("run_dir", help="the campaign folder (holds campaign.json)")
     c.add_argument("--json", action="store_true")

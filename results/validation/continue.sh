@@ -58,6 +58,9 @@ r = load_campaign('configs/validation_study.toml', parse_overrides(['run.threads
 print(f'run {r.index} [{r.label()}] {r.digest} (progress: its progress.log)', flush=True)
 o = execute_run(r.config.resolved(), str(run_dir('$ROOT/results/validation/study', r)))
 print(o['status'], o.get('error') or '', flush=True)
+from validation.campaign import refresh_manifest  # the manifest sees the run (as \`sandswim campaign refresh\`)
+refresh_manifest(load_campaign('configs/validation_study.toml'), '$ROOT/results/validation/study',
+                 source='configs/validation_study.toml')
 sys.exit(o['status'] not in ('finished', 'skipped'))")
 }
 

@@ -57,7 +57,7 @@ import numpy as np
 from dem.io import atomic_path
 
 from ..config import ConvergenceConfig, manifest_convergence
-from ..runs.swim import cycles_clear_of_walls
+from ..runs.swim import cycles_clear_of_walls, cycles_so_far
 from .compare import main_component  # the component a study measures: theta for the figure-eight, else x
 
 #: resolved-config keys (or key prefixes ending in ".") that are not factors: the record, cycles, the comparison
@@ -664,6 +664,11 @@ def main(argv=None) -> int:
     s.add_argument("--tolerance", type=float, default=ConvergenceConfig().tolerance)
     s.add_argument("--wall-clearance", type=float, default=ConvergenceConfig().wall_clearance,
                    help="particle diameters: cycles from the first one closer to a side wall are left out")
+    w = sub.add_parser("cycles", help="a swim's whole cycles so far (finished: summary.json; unfinished: its "
+                       "checkpoint), and the mean after skip_cycles")
+    w.add_argument("run_dir")
+    w.add_argument("--skip", type=int, default=None, help="start-up cycles left out of the mean (default: "
+                   "[campaign.convergence].skip_cycles of the campaign folder the run is in, else 0)")
     args = p.parse_args(argv)
     try:
         if args.command == "cost":
@@ -673,6 +678,19 @@ def main(argv=None) -> int:
                 print(json.dumps(cost, indent=2))
             else:
                 _print_cost(cost)
+        elif args.command == "cycles":
+            so_far = cycles_so_far(args.run_dir)
+            cfg = json.loads((Path(args.run_dir) / "config.json").read_text())
+            comp = main_component(cfg["gait"]["name"])
+            skip = args.skip
+            if skip is None:  # RUN_DIR is CAMPAIGN/runs/<digest>
+                manifest = Path(args.run_dir).resolve().parents[1] / "campaign.json"
+                skip = (manifest_convergence(json.loads(manifest.read_text())).skip_cycles if manifest.exists()
+                        else ConvergenceConfig().skip_cycles)
+            values = [row[COMPONENTS.index(comp)] for row in so_far["per_cycle"]]
+            after = values[skip:]
+            print(json.dumps({**so_far, "component": comp, comp: values, "skip_cycles": skip,
+                              "mean_after_skip": float(np.mean(after)) if after else None}, indent=2))
         elif args.command == "startup":
             summary = json.loads((Path(args.run_dir) / "summary.json").read_text())
             cfg = json.loads((Path(args.run_dir) / "config.json").read_text())

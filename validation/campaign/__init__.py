@@ -1,6 +1,6 @@
 """The campaign runner: sweeps expanded into runs, one folder per run digest, executors, the manifest."""
 
 from .manifest import read_manifest, write_manifest
-from .runner import execute_run, run_campaign, run_dir, run_lock
+from .runner import execute_run, refresh_manifest, run_campaign, run_dir, run_lock
 
-__all__ = ["execute_run", "read_manifest", "run_campaign", "run_dir", "run_lock", "write_manifest"]
+__all__ = ["execute_run", "read_manifest", "refresh_manifest", "run_campaign", "run_dir", "run_lock", "write_manifest"]

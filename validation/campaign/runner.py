@@ -62,7 +62,7 @@ from pathlib import Path
 from dem.io import atomic_write_text
 
 from ..config import CampaignConfig, CampaignRun, SwimConfig
-from .manifest import build_manifest, recorded_law, write_manifest
+from .manifest import FINISHED, MANIFEST_NAME, build_manifest, read_manifest, recorded_law, write_manifest
 
 RUN_FUNCTION = "validation.runs.swim:run_swim"
 CALIBRATION_FUNCTION = "validation.runs.drag:run_drag"
@@ -714,6 +714,36 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
         from ..analysis.report import report_campaign
         result.update(report_campaign(out))
     return result
+
+
+def refresh_manifest(campaign: CampaignConfig, out_dir, source=None) -> dict:
+    """Rewrite a campaign folder's manifest from its config and the runs on disk, running nothing; returns it.
+
+    For runs made outside ``run_campaign`` (one run alone: ``results/validation/continue.sh study:N``), so that the
+    report sees them. A run whose folder holds its finished results (``is_finished``) is "finished"; any other
+    keeps the status and wall time the old manifest gave the same digest, except that one recorded as finished
+    whose results are gone is "pending" again. The law is the old manifest's for a calibrated campaign (its
+    calibration's law file), else the config's.
+    """
+    out = Path(out_dir)
+    old = {}
+    law = campaign.campaign.law
+    if (out / MANIFEST_NAME).exists():
+        previous = read_manifest(out)
+        old = {r["digest"]: r for r in previous["runs"]}
+        if law == "calibrate":
+            law = previous["law"]
+    runs = campaign.runs()
+    outcomes = {}
+    for run in runs:
+        before = old.get(run.digest, {})
+        if is_finished(run_dir(out, run), run.digest):
+            outcomes[run.index] = {"status": "finished", "error": None, "wall_s": before.get("wall_s")}
+        elif before and before.get("status") not in FINISHED:
+            outcomes[run.index] = {k: before.get(k) for k in ("status", "error", "wall_s")}
+    manifest = build_manifest(campaign, runs, out, source, recorded_law(law, out), outcomes)
+    write_manifest(out, manifest)
+    return manifest
 
 
 def subprocess_task_main():

@@ -372,18 +372,48 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
     return summary
 
 
-def cycle_displacements(cfg, schedule: Schedule, record: dict):
-    """Net (x, y, theta) of each cycle in its starting middle-link frame, x and y in body lengths."""
+def cycle_displacements(cfg, schedule: Schedule, record: dict, whole_only: bool = False):
+    """Net (x, y, theta) of each cycle in its starting middle-link frame, x and y in body lengths, shape
+    (cycles, 3). ``whole_only``: the cycles the record has reached the end of (an unfinished run's record),
+    else every cycle of the schedule must be recorded."""
     steps = np.asarray(record["step"])
-    poses = np.asarray(record["pose"])
+    poses = np.asarray(record["pose"]).reshape(-1, 3)
     index = {int(s): i for i, s in enumerate(steps)}
     bl = 3 * cfg.robot.link_length
     out = []
     for k in range(schedule.cycles):
+        if whole_only and schedule.cycle_start(k + 1) not in index:
+            break
         a, b = index[schedule.cycle_start(k)], index[schedule.cycle_start(k + 1)]
         d = se2.relative(poses[a], poses[b])
         out.append([d[0] / bl, d[1] / bl, d[2]])
-    return np.array(out)
+    return np.array(out).reshape(-1, 3)
+
+
+def cycles_so_far(out_dir) -> dict:
+    """The whole cycles of a swim so far, finished or not: per_cycle (x, y, theta as summary.json) from its
+    summary.json when it is finished, else from the record in its checkpoint.h5 (a run going on, or stopped by
+    a signal or a session's end), with step, total_steps and finished. Reads files only (no Taichi)."""
+    from dem.checkpoint import read_checkpoint
+    from validation.config import SwimConfig
+
+    out = Path(out_dir)
+    if not (out / "config.json").exists():
+        raise ValueError(f"{out}: no config.json (not a swim folder, or it never started)")
+    cfg = SwimConfig.model_validate(json.loads((out / "config.json").read_text()))
+    _, schedule = swim_model_and_schedule(cfg)
+    base = {"digest": cfg.digest(), "cycles": schedule.cycles, "total_steps": schedule.total_steps,
+            "units": "x, y in body lengths; theta in rad"}
+    summary_path = out / "summary.json"
+    if summary_path.exists():
+        done = json.loads(summary_path.read_text())
+        if done.get("config_digest") == base["digest"] and done.get("finished", True):
+            return {**base, "finished": True, "step": schedule.total_steps, "per_cycle": done["per_cycle"]}
+    if not (out / "checkpoint.h5").exists():
+        raise ValueError(f"{out}: neither a finished summary.json nor a checkpoint.h5 (no step recorded yet)")
+    ck = read_checkpoint(out / "checkpoint.h5")
+    per_cycle = cycle_displacements(cfg, schedule, ck.extra_state["record"], whole_only=True)
+    return {**base, "finished": False, "step": ck.step, "per_cycle": per_cycle.tolist()}
 
 
 def analyse(cfg, schedule, coupling, setup_info) -> dict:
