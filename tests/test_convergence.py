@@ -148,6 +148,11 @@ def test_effects_noise_floor_budget_and_verdicts_match_hand_computations(tmp_pat
     assert rows["circle.stiffness.x2"]["verdict"].startswith("NOT converged")
     assert rows["circle.restitution.e0.9"]["verdict"].startswith("converged") and \
         "below the noise" in rows["circle.restitution.e0.9"]["verdict"]
+    # the frequency ladder: 0.5 Hz against 1 Hz (not the base), 0.05712 / 0.0561 - 1 = 1.8 % < 2 %: converged at 1 Hz
+    step = rows["circle.frequency.quarter"]["from_level"]
+    assert step["group"] == "circle.frequency.half" and step["cycles_used"] == 2
+    assert step["effect"] == pytest.approx(0.05712 / 0.0561 - 1, rel=1e-9) and step["verdict"].startswith("converged")
+    assert "from_level" not in rows["circle.frequency.half"] and "from_level" not in rows["circle.stiffness.x2"]
     # what each run varies comes from the configs, the record's output_every left out
     assert rows["circle.frequency.quarter"]["varies"] == "gait.frequency: 2 -> 0.5"
     assert rows["circle.stiffness.x2"]["varies"] == "particles.youngs_modulus: 5e+07 -> 1e+08"
@@ -184,6 +189,9 @@ def test_default_tolerance_and_the_outputs(tmp_path):
     by = {r["group"] + r["label"]: r for r in table}
     assert float(by["circle.frequency.halfcircle.frequency.half"]["effect"]) == pytest.approx(0.1, rel=1e-5)
     assert by["circle.basecircle.base"]["mean_constraint_force_z"] == "0.3"
+    quarter = by["circle.frequency.quartercircle.frequency.quarter"]
+    assert quarter["from_level"] == "circle.frequency.half"
+    assert float(quarter["from_level_effect"]) == pytest.approx(0.05712 / 0.0561 - 1, rel=1e-5)
     doc = json.loads(Path(res["json"]).read_text())
     assert doc["studies"]["circle"]["noise"]["floor"] == pytest.approx(0.03349, abs=1e-4)
     for name in ("circle", "figure8"):
@@ -194,6 +202,7 @@ def test_default_tolerance_and_the_outputs(tmp_path):
         if r.group.split(".")[1] not in ("base", "seeds"):
             assert f"| {r.group} |" in lines
     assert "Error budget" in lines and "comparison/figures/convergence_circle.png" in lines
+    assert "- Step circle.frequency.half -> circle.frequency.quarter (common window 2 cycles): +1.82 %: converged" in lines
     assert "- Vertical: mean constraint force m g - F_z of the held robot from 0.3 to 0.3 N over 9 runs" in lines
 
 

@@ -24,6 +24,9 @@ factor run's:
 - verdict: "converged" when |effect| < tolerance (default 5 %) or |effect| < noise floor, else "not converged";
 - interaction: a run whose varied keys are exactly the union of two or three single-factor runs' (same values) is
   a combination; its interaction = its effect - the sum of theirs. Combinations stay out of the budget;
+- ladder: a factor run at several levels of one numeric key (frequency 2 -> 1 -> 0.5 Hz) also compares each
+  level with the level before it, nearer the base, over their common window (``ladder_steps``: effect and
+  verdict as above): the last step says whether the factor has converged at the level before it;
 - error budget: per factor the largest |effect| of its levels, summed (a bound: errors adding up), and their
   root-sum-square beside it (independent errors).
 
@@ -38,7 +41,8 @@ distinct bed once (``SETTLE_TIME`` simulated seconds, assumed); hours at ``THROU
 CPU-second per core. ``python -m validation.analysis.convergence cost CONFIG`` prints the table of a campaign;
 ``python -m validation.analysis.convergence analyse OUT`` writes the outputs above;
 ``python -m validation.analysis.convergence startup RUN_DIR`` applies the start-up and cycle-count rule
-(``startup_decision``) to a finished base run.
+(``startup_decision``) to a finished base run; ``python -m validation.analysis.convergence cycles RUN_DIR``
+prints a run's whole cycles so far, finished or not (``validation.runs.swim.cycles_so_far``).
 """
 
 from __future__ import annotations
@@ -74,7 +78,7 @@ THROUGHPUT = 3.3e6
 SETTLE_TIME = 0.5
 CSV_COLUMNS = ("study", "component", "role", "group", "factor", "level", "index", "label", "digest", "status",
                "varies", "cycles_used", "value", "base_value", "effect", "noise_floor", "verdict", "combines",
-               "interaction", "inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter",
+               "interaction", "from_level", "from_level_effect", "from_level_verdict", "inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter",
                "mean_constraint_force_z", "height_change")
 
 
@@ -340,6 +344,8 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
             if inside:
                 row["combines"] = [s["group"] for s in inside]
                 row["interaction"] = float("nan")
+    ladder_steps(rows, {e["index"]: r for e, r in factor_data if r is not None}, comp, skip, n_base, noise,
+                 tolerance)
     combined_factors = {r["factor"] for r in rows if r.get("combines")}
     per_factor: dict = {}
     for row in rows:
@@ -355,6 +361,30 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
         row.pop("_varies", None)
     result["factors"] = rows
     return result
+
+
+def ladder_steps(rows: list, data: dict, comp: int, skip: int, n_base: int, noise: float, tolerance: float):
+    """A factor run at several levels of one numeric key (frequency 2 -> 1 -> 0.5 Hz): each level against the
+    level before it, nearer the base (by |log(value / base value)|), over their common window, as
+    ``row["from_level"]`` = {group, value, cycles_used, effect, verdict}. The last step's verdict says whether
+    the factor has converged at the level before it, whatever the step from the base was (in place)."""
+    by_factor: dict = {}
+    for row in rows:
+        varies = row.get("_varies") or {}
+        if row["status"] == "finished" and len(varies) == 1:
+            (key, (v0, v1)), = varies.items()
+            if isinstance(v0, (int, float)) and isinstance(v1, (int, float)) and v0 > 0 and v1 > 0:
+                by_factor.setdefault((row["factor"], key), []).append((abs(math.log(v1 / v0)), row))
+    for levels in by_factor.values():
+        levels.sort(key=lambda t: t[0])
+        for (_, prev), (_, row) in zip(levels, levels[1:]):
+            pc_prev, pc_row = data[prev["index"]]["per_cycle"], data[row["index"]]["per_cycle"]
+            n = min(n_base, pc_prev.shape[0] - skip, pc_row.shape[0] - skip)
+            if n < 1:
+                continue
+            effect = _rel(window_mean(pc_row, comp, skip, n), window_mean(pc_prev, comp, skip, n))
+            row["from_level"] = {"group": prev["group"], "value": window_mean(pc_prev, comp, skip, n),
+                                 "cycles_used": n, "effect": effect, "verdict": _verdict(effect, noise, tolerance)}
 
 
 def analyse(out_dir) -> dict | None:
@@ -389,8 +419,10 @@ def _csv_rows(result: dict) -> list[dict]:
             rows.append({**common, **row})
         noise = (st.get("noise") or {}).get("floor", "")
         for row in st["factors"]:
-            rows.append({**common, **row, "noise_floor": noise,
-                         "combines": " + ".join(row.get("combines", []))})
+            step = row.get("from_level") or {}
+            rows.append({**common, **{k: v for k, v in row.items() if k != "from_level"}, "noise_floor": noise,
+                         "combines": " + ".join(row.get("combines", [])), "from_level": step.get("group", ""),
+                         "from_level_effect": step.get("effect", ""), "from_level_verdict": step.get("verdict", "")})
     return rows
 
 
@@ -541,6 +573,12 @@ def markdown_section(result: dict, out: Path) -> list[str]:
             inter = (f"{_pct(r['interaction'])} (vs {' + '.join(r['combines'])})" if r.get("combines") else "")
             lines.append(f"| {r['group']} | {r.get('varies', '')} | {r.get('cycles_used', '')} | "
                          f"{_pct(r['effect'])} | {inter} | {r['verdict']} |")
+        for r in st["factors"]:
+            if r.get("from_level"):
+                f = r["from_level"]
+                lines.append(f"- Step {f['group']} -> {r['group']} (common window {f['cycles_used']} cycles): "
+                             f"{_pct(f['effect'])}: {f['verdict']}, i.e. the factor is "
+                             f"{'' if f['verdict'].startswith('conv') else 'NOT '}converged at {f['group']}.")
         lines += ["", _vertical_line(st)]
         bud = st["budget"]
         lines += [f"- Error budget (sum of |effects|, largest level per factor): {100 * bud['sum']:.2f} %; "
