@@ -473,3 +473,33 @@ def test_the_cycles_of_an_unfinished_run_come_from_its_checkpoint(tmp_path, caps
     shown = json.loads(capsys.readouterr().out)
     assert shown["finished"] is True and shown["x"] == [0.1, 0.2, 0.3]
     assert shown["mean_after_skip"] == pytest.approx(0.2)
+
+
+def test_a_ladder_only_chains_levels_on_the_same_side_of_the_base(tmp_path):
+    """Frequency x 2, x 1/2 and x 1/4 about a 1 Hz base: x 1/4 is compared with x 1/2 (the step that says whether
+    x 1/2 has converged), x 2 and x 1/2 only with the base."""
+    head = FAKE[:FAKE.index("[[campaign.groups]]")]
+    text = head + """
+[[campaign.groups]]
+name = "circle.base"
+set = {{ "gait.frequency" = 1.0 }}
+[[campaign.groups]]
+name = "circle.frequency.double"
+set = {{ "gait.frequency" = 2.0 }}
+[[campaign.groups]]
+name = "circle.frequency.half"
+set = {{ "gait.frequency" = 0.5 }}
+[[campaign.groups]]
+name = "circle.frequency.quarter"
+set = {{ "gait.frequency" = 0.25 }}
+"""
+    values = {"circle.base": per_cycle_x([0.09, 0.09]), "circle.frequency.double": per_cycle_x([0.104, 0.104]),
+              "circle.frequency.half": per_cycle_x([0.081, 0.081]),
+              "circle.frequency.quarter": per_cycle_x([0.080, 0.080])}
+    out, _ = fake_campaign(tmp_path, values, text=text)
+    rows = rows_by_group(convergence.analyse(out)["studies"]["circle"])
+    assert rows["circle.frequency.half"]["effect"] == pytest.approx(-0.1)
+    assert "from_level" not in rows["circle.frequency.half"] and "from_level" not in rows["circle.frequency.double"]
+    step = rows["circle.frequency.quarter"]["from_level"]
+    assert step["group"] == "circle.frequency.half" and step["effect"] == pytest.approx(0.080 / 0.081 - 1)
+    assert step["verdict"].startswith("converged")

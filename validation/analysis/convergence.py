@@ -364,17 +364,19 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
 
 
 def ladder_steps(rows: list, data: dict, comp: int, skip: int, n_base: int, noise: float, tolerance: float):
-    """A factor run at several levels of one numeric key (frequency 2 -> 1 -> 0.5 Hz): each level against the
-    level before it, nearer the base (by |log(value / base value)|), over their common window, as
-    ``row["from_level"]`` = {group, value, cycles_used, effect, verdict}. The last step's verdict says whether
-    the factor has converged at the level before it, whatever the step from the base was (in place)."""
+    """A factor run at several levels of one numeric key on the same side of the base (frequency 2 -> 1 -> 0.5
+    Hz): each level against the level before it, nearer the base (by |log(value / base value)|), over their
+    common window, as ``row["from_level"]`` = {group, value, cycles_used, effect, verdict}. The last step's
+    verdict says whether the factor has converged at the level before it, whatever the step from the base was
+    (in place). Levels on opposite sides of the base (x 2 and x 1/2) are each compared with the base only."""
     by_factor: dict = {}
     for row in rows:
         varies = row.get("_varies") or {}
         if row["status"] == "finished" and len(varies) == 1:
             (key, (v0, v1)), = varies.items()
             if isinstance(v0, (int, float)) and isinstance(v1, (int, float)) and v0 > 0 and v1 > 0:
-                by_factor.setdefault((row["factor"], key), []).append((abs(math.log(v1 / v0)), row))
+                side = v1 > v0
+                by_factor.setdefault((row["factor"], key, side), []).append((abs(math.log(v1 / v0)), row))
     for levels in by_factor.values():
         levels.sort(key=lambda t: t[0])
         for (_, prev), (_, row) in zip(levels, levels[1:]):
