@@ -202,7 +202,8 @@ def test_default_tolerance_and_the_outputs(tmp_path):
         if r.group.split(".")[1] not in ("base", "seeds"):
             assert f"| {r.group} |" in lines
     assert "Error budget" in lines and "comparison/figures/convergence_circle.png" in lines
-    assert "- Step circle.frequency.half -> circle.frequency.quarter (common window 2 cycles): +1.82 %: converged" in lines
+    assert ("- Step circle.frequency.half -> circle.frequency.quarter (common window 2 cycles): +1.82 %: "
+            "converged") in lines
     assert "- Vertical: mean constraint force m g - F_z of the held robot from 0.3 to 0.3 N over 9 runs" in lines
 
 

@@ -78,8 +78,8 @@ THROUGHPUT = 3.3e6
 SETTLE_TIME = 0.5
 CSV_COLUMNS = ("study", "component", "role", "group", "factor", "level", "index", "label", "digest", "status",
                "varies", "cycles_used", "value", "base_value", "effect", "noise_floor", "verdict", "combines",
-               "interaction", "from_level", "from_level_effect", "from_level_verdict", "inertial_number", "mean_overlap_over_diameter", "max_overlap_over_diameter",
-               "mean_constraint_force_z", "height_change")
+               "interaction", "from_level", "from_level_effect", "from_level_verdict", "inertial_number",
+               "mean_overlap_over_diameter", "max_overlap_over_diameter", "mean_constraint_force_z", "height_change")
 
 
 def parse_group(name: str):
