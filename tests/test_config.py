@@ -186,11 +186,12 @@ def test_robot_start_x_moves_the_start_and_is_in_the_digest_only_when_set():
     from pathlib import Path
     from validation.runs.swim import initial_robot_state
     study = Path(__file__).resolve().parents[1] / "configs" / "validation_study.toml"
-    # the first study base (results/validation/study/runs/9cca07c9c326d9a5) ran before the key existed: at 0 the
-    # digest is still that run's
-    first = load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=0", "gait.cycles=4"]))
+    # the first study base (results/validation/study/runs/9cca07c9c326d9a5, 2 Hz) ran before the key existed: at 0
+    # the digest is still that run's
+    first_base = ["bed.length=0.76", "gait.cycles=4", "gait.frequency=2.0", "run.output_every=70"]
+    first = load_config(study, parse_overrides(first_base + ["robot.start_x=0"]))
     assert first.digest() == "9cca07c9c326d9a5"
-    moved = load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=-0.05", "gait.cycles=4"]))
+    moved = load_config(study, parse_overrides(first_base + ["robot.start_x=-0.05"]))
     assert moved.digest() != first.digest() and moved.drag_digest() == first.drag_digest()
     for cfg in (first, moved):
         pose = initial_robot_state(cfg, 0.12).pose

@@ -262,8 +262,8 @@ set = {{ "gait.name" = "figure8", "gait.amplitude" = 0.9 }}
 # ------------------------------------------------------------------------------------- the shipped study config
 EXPECTED = {  # group -> (its study's base group, the keys it varies against that base)
     "circle.base": ("circle.base", set()),
+    "circle.frequency.double": ("circle.base", {"gait.frequency"}),
     "circle.frequency.half": ("circle.base", {"gait.frequency"}),
-    "circle.frequency.quarter": ("circle.base", {"gait.frequency"}),
     "circle.seeds": ("circle.base", {"bed.seed"}),
     "circle.stiffness.x2": ("circle.base", {"particles.youngs_modulus"}),
     "circle.footprint.x1.5": ("circle.base", {"bed.length", "bed.width"}),
@@ -278,7 +278,12 @@ EXPECTED = {  # group -> (its study's base group, the keys it varies against tha
     "circle.friction_law.mindlin": ("circle.base", {f"contact.{k}.tangential" for k in
                                                     ("particle_particle", "particle_wall", "particle_body")}),
     "circle.vertical.free": ("circle.base", {"robot.vertical"}),
+    "circle.frequency_vertical.double_free": ("circle.base", {"gait.frequency", "robot.vertical"}),
 }
+
+#: runs done before the base moved to 1 Hz (2026-12-19) that the study keeps: their digests must not change
+KEPT = {"circle.base": "486a50ae72d53e22", "circle.frequency.double": "cf6185720a2a66d2",
+        "circle.frequency.half": "e495495cfd93e0f9", "circle.frequency_vertical.double_free": "dcd01848f749d187"}
 
 
 @pytest.fixture(scope="module")
@@ -288,7 +293,7 @@ def study():
 
 def test_the_study_config_expands_to_its_runs_each_varying_one_factor(study):
     runs = study.runs()
-    assert len(runs) == 20 and study.campaign.name == "validation_study"
+    assert len(runs) == 21 and study.campaign.name == "validation_study"
     assert [g.name for g in study.campaign.groups] == list(EXPECTED)  # the order to run them
     counts = {}
     for r in runs:
@@ -302,6 +307,7 @@ def test_the_study_config_expands_to_its_runs_each_varying_one_factor(study):
         assert set(varied) == keys, r.label()
     seeds = sorted(r.config.bed.seed for r in runs if r.group == "circle.seeds")
     assert seeds == [1, 2, 3] and bases["circle.base"]["bed"]["seed"] == 0
+    assert {r.group: r.digest for r in runs if r.group in KEPT} == KEPT
 
 
 def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study):
@@ -311,12 +317,13 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
     assert (r.link_length, r.link_width, r.link_height, r.burial_depth, r.friction) == (0.147, 0.028, 0.054,
                                                                                         0.055, 0.4)
     assert r.link_width / base.particles.diameter == pytest.approx(4.67, abs=0.01)
-    assert base.gait.cycles == 4 and runs["circle.seeds"].gait.cycles == study.gait.cycles
+    assert base.gait.cycles == study.gait.cycles == 2 and runs["circle.seeds"].gait.cycles == 3
+    assert base.gait.frequency == 1.0 and runs["figure8.base"].gait.frequency == 0.5
     assert (base.gait.name, base.gait.direction, base.gait.amplitude) == ("circle", "cw", 1.0)
     assert runs["figure8.base"].gait.name == "figure8" and runs["figure8.base"].gait.amplitude == 1.0
     f = base.gait.frequency
     assert runs["circle.frequency.half"].gait.frequency == f / 2
-    assert runs["circle.frequency.quarter"].gait.frequency == f / 4
+    assert runs["circle.frequency.double"].gait.frequency == 2 * f
     assert runs["figure8.frequency.half"].gait.frequency == runs["figure8.base"].gait.frequency / 2
     e = base.particles.youngs_modulus
     assert runs["circle.stiffness.x2"].particles.youngs_modulus == 2 * e
@@ -336,12 +343,12 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
 
 def test_the_study_cost_is_what_its_comments_say(study):
     cost = convergence.campaign_cost(study)
-    assert cost["total_particle_steps"] == pytest.approx(7.1e11, rel=0.03)
-    assert cost["hours"] == pytest.approx(30.0, abs=0.3)
-    assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.2, abs=0.05)
+    assert cost["total_particle_steps"] == pytest.approx(1.0e12, rel=0.03)
+    assert cost["hours"] == pytest.approx(42.1, abs=0.3)
+    assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.3, abs=0.05)
     assert cost["beds"] == 15
     text = STUDY.read_text()
-    assert "30 hours on 2 cores" in text and "7.1e11 particle-steps" in text
+    assert "about 42 hours on 2 cores" in text and "1.0e12 particle-steps" in text
 
 
 def test_drag_paper_link_config():
@@ -380,9 +387,9 @@ def test_the_start_up_rule():
 
 
 def test_the_study_base_can_run_alone_as_a_swim_into_its_campaign_folder(study):
-    """results/validation/README.md runs the base with `sandswim swim ... --set gait.cycles=4`: the same run."""
-    from validation.config import load_config, parse_overrides
-    alone = load_config(STUDY, parse_overrides(["gait.cycles=4"]))
+    """results/validation/README.md runs the base with `sandswim swim configs/validation_study.toml`: the same run."""
+    from validation.config import load_config
+    alone = load_config(STUDY)
     assert alone.digest() == study.runs()[0].digest and study.runs()[0].group == "circle.base"
 
 
@@ -433,10 +440,10 @@ def test_the_cost_command_takes_overrides(capsys):
     assert convergence.main(["cost", str(STUDY), "--json", "--set", more]) == 0
     three = json.loads(capsys.readouterr().out)
     rows2, rows3 = {r["label"]: r for r in two["rows"]}, {r["label"]: r for r in three["rows"]}
-    assert rows3["circle.base"] == rows2["circle.base"]  # the base sets its own 4 cycles
-    seed = "circle.seeds bed.seed=1"
-    assert rows3[seed]["particle_steps"] - rows2[seed]["particle_steps"] == \
-        rows2[seed]["n_particles"] * rows2[seed]["steps_per_cycle"]  # one more cycle
+    assert rows3["circle.frequency.double"] == rows2["circle.frequency.double"]  # it sets its own 4 cycles
+    base = "circle.base"
+    assert rows3[base]["particle_steps"] - rows2[base]["particle_steps"] == \
+        rows2[base]["n_particles"] * rows2[base]["steps_per_cycle"]  # one more cycle
 
 
 def test_the_cycles_of_an_unfinished_run_come_from_its_checkpoint(tmp_path, capsys):

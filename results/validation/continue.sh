@@ -5,7 +5,7 @@
 #   bash results/validation/continue.sh study                      # ... and after the study:  validation
 #
 # Steps (each resumes from its checkpoint or parts, and skips what is finished; results/validation/README.md):
-#   base             the study's circle.base alone, 4 cycles (`sandswim swim ... --set gait.cycles=4`)
+#   base             the study's circle.base alone (`sandswim swim configs/validation_study.toml`: the same run)
 #   drag_paper_link  configs/drag_paper_link.toml's drag (issue 11 item 3)
 #   study            the convergence campaign, configs/validation_study.toml
 #   validation       the comparison campaign, configs/validation.toml
@@ -69,7 +69,7 @@ run_steps() {
   for step in "$@"; do
     echo "== $step $(date -u +%FT%TZ)"
     case $step in
-      base) sandswim swim configs/validation_study.toml --set gait.cycles=4 --set run.threads="$SINGLE_THREADS" \
+      base) sandswim swim configs/validation_study.toml --set run.threads="$SINGLE_THREADS" \
                 --out "$ROOT/results/validation/study/runs/$base_digest" ;;
       drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$SINGLE_THREADS" \
                 --out "$ROOT/results/validation/drag_paper_link" ;;
