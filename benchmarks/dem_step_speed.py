@@ -66,10 +66,13 @@ def main():
     p.add_argument("--bed", choices=("cache", "fcc"), default="cache")
     p.add_argument("--tangential", choices=("coulomb_nohistory", "mindlin", "mindlin_rescale"), default=None)
     p.add_argument("--two-sided", action="store_true")
+    p.add_argument("--keep-awake", action="store_true", help="one idle-priority busy loop per core meanwhile")
     args = p.parse_args()
 
     from dem import runtime
     runtime.init(args.arch, threads=args.threads)
+    if args.keep_awake:
+        runtime.keep_cores_awake()
     import taichi as ti
 
     from dem.model import Container, ContactLaw, Material, Model
@@ -128,7 +131,7 @@ def main():
     counts = engine.grid.neighbour_count.to_numpy()[:n]
     stats = diagnostics.overlap_stats(engine, state)
     print(json.dumps({
-        "particles": n, "threads": args.threads, "arch": runtime.settings()["actual_arch"], "bed": args.bed,
+        "particles": n, "threads": args.threads, "keep_awake": args.keep_awake, "arch": runtime.settings()["actual_arch"], "bed": args.bed,
         "tangential": model.particle_particle.tangential, "two_sided": args.two_sided,
         "steps": args.steps, "seconds": total, "particle_steps_per_s": n * args.steps / total,
         "seconds_per_step": total / args.steps, "cpu_seconds": cpu_total,

@@ -136,6 +136,8 @@ def parse_args(argv=None):
     p.add_argument("--tile", type=int, default=1,
                    help="build the bed from K x K copies of the settled N/K^2 bed (large beds; default 1)")
     p.add_argument("--keep-lammps-dir", default=None, help="write the LAMMPS files here and keep them")
+    p.add_argument("--keep-awake", action="store_true", help="one idle-priority busy loop per core meanwhile "
+                   "(dem.runtime.keep_cores_awake; the load average then counts them)")
     p.add_argument("--memory-probe", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.particles < 10:
@@ -363,6 +365,8 @@ def main(argv=None) -> int:
         return 0
     from dem import runtime
     runtime.init(args.arch, threads=args.threads)
+    if args.keep_awake:
+        runtime.keep_cores_awake()
     model, spec = benchmark_bed(args.particles, args.seed)
     if args.tile > 1:
         tile_model, tile_spec = benchmark_bed(args.particles // args.tile**2, args.seed)
@@ -376,7 +380,7 @@ def main(argv=None) -> int:
     else:
         particles, bed_info = get_bed(args, model, spec)
     timing = time_engine(model, particles, args.warmup, args.steps)
-    result = {"particles": args.particles, "threads": args.threads,
+    result = {"particles": args.particles, "threads": args.threads, "keep_awake": args.keep_awake,
               "particle_steps_per_s": timing["particle_steps_per_s"],
               "memory_bytes_per_particle": None,
               "field_bytes_per_particle": timing["field_bytes_per_particle"],

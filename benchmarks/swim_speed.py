@@ -101,6 +101,7 @@ def main():
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--paper-particles", type=int, default=500_000)
     p.add_argument("--skip-paper", action="store_true")
+    p.add_argument("--keep-awake", action="store_true", help="one idle-priority busy loop per core meanwhile")
     p.add_argument("--breakdown", action="store_true",
                    help="also time the coupling's parts (ms per step: engine, coupling, wrench download, pose "
                         "upload, robot dynamics)")
@@ -111,7 +112,9 @@ def main():
     from validation.runs.medium import settled_bed
 
     runtime.init("cpu", threads=args.threads)
-    out = {"threads": args.threads}
+    if args.keep_awake:
+        runtime.keep_cores_awake()
+    out = {"threads": args.threads, "keep_awake": args.keep_awake}
     small = load_config(ROOT / "configs" / "ci_small.toml", parse_overrides([f"run.threads={args.threads}"]))
     bed, _ = settled_bed(small)
     out["small"] = time_swim(small, bed, args.steps, args.warmup, args.breakdown)

@@ -16,9 +16,9 @@ speak of:
 - per case: wall and CPU microseconds per launch, and the 2-thread wall time above half the 1-thread wall time,
   per loop: ``overhead_us_per_loop`` (0 for perfect scaling; it includes the launch's own serial part).
 
-``--keep-awake`` starts one SCHED_IDLE busy loop per core in separate processes for the measurement (they take
-only cycles no other thread wants, so a halted vCPU is never the one that must wake). LAMMPS's MPI ranks
-busy-wait in their communication, which has the same effect on its scaling. Prints one JSON object.
+``--keep-awake`` starts one SCHED_IDLE busy loop per core (``dem.runtime.keep_cores_awake``) for the measurement
+(they take only cycles no other thread wants, so a halted vCPU is never the one that must wake). LAMMPS's MPI
+ranks busy-wait in their communication, which has the same effect on its scaling. Prints one JSON object.
 """
 
 import argparse
@@ -27,6 +27,9 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def child(threads, n, work, launches):
     """One measurement in this (fresh) process: wall and CPU microseconds per launch of each kernel."""
@@ -71,9 +74,6 @@ def child(threads, n, work, launches):
     print(json.dumps(out))
 
 
-SPINNER = "import os\nos.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\nwhile True:\n    pass\n"
-
-
 def measure(threads, n, work, launches):
     res = subprocess.run([sys.executable, __file__, "--child", str(threads), str(n), str(work), str(launches)],
                          capture_output=True, text=True, check=True)
@@ -87,10 +87,10 @@ def main():
     p.add_argument("--launches", type=int, default=300)
     p.add_argument("--keep-awake", action="store_true", help="one SCHED_IDLE busy loop per core meanwhile")
     args = p.parse_args()
-    spinners = []
+    from dem import runtime
     try:
         if args.keep_awake:
-            spinners = [subprocess.Popen([sys.executable, "-c", SPINNER]) for _ in range(os.cpu_count() or 1)]
+            runtime.keep_cores_awake()
             time.sleep(0.5)
         load = os.getloadavg()[0]
         cases = []
@@ -104,9 +104,7 @@ def main():
                               "speedup_2_threads": t1[name]["wall_us"] / t2[name]["wall_us"],
                               "overhead_us_per_loop": (t2[name]["wall_us"] - t1[name]["wall_us"] / 2) / loops})
     finally:
-        for s in spinners:
-            s.kill()
-            s.wait()
+        runtime.stop_keeping_awake()
     print(json.dumps({"particles": args.particles, "launches": args.launches, "keep_awake": args.keep_awake,
                       "cores": os.cpu_count(), "load_average_1min_before": load, "cases": cases}, indent=1))
 

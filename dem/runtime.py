@@ -14,11 +14,14 @@ Positions are f64 (``default_fp=ti.f64``).  ``fast_math`` is off so that results
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
+import subprocess
 import sys
 
 _SETTINGS: dict | None = None
+_SPINNERS: list = []
 
 SUPPORTED_ARCHS = ("cpu", "cuda", "vulkan", "gpu")
 REFUSED_ARCHS = {"metal": "Metal has no f64 (double precision), which the DEM engine needs throughout"}
@@ -73,6 +76,57 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
             "use arch 'cpu', or run where that backend exists")
     _SETTINGS = dict(wanted, actual_arch=actual, pid=os.getpid())
     return dict(_SETTINGS)
+
+
+#: one idle-priority busy loop: dies with its parent (PR_SET_PDEATHSIG), takes only cycles nothing else wants
+KEEP_AWAKE_SPINNER = """\
+import ctypes, os, signal, sys
+ctypes.CDLL(None).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG: killed when the process that started it ends
+if os.getppid() != int(sys.argv[1]):
+    os._exit(0)                               # that process ended before prctl took effect
+os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+while True:
+    pass
+"""
+
+
+def keep_cores_awake(count: int | None = None) -> int:
+    """Start ``count`` (default: one per core) idle-priority busy loops for the rest of this process; returns
+    how many run (0 where Linux's SCHED_IDLE is not available). Idempotent: a second call starts no more.
+
+    Why: Taichi's CPU workers sleep on a condition variable between parallel loops, and on a virtual machine an
+    idle vCPU halts; waking it costs the hypervisor's rescheduling latency, paid by every parallel loop of every
+    step (the engine's step has five). A SCHED_IDLE busy loop keeps each vCPU running without taking cycles from
+    any other thread of its group (the kernel preempts it at once for a woken worker). On the 2-core
+    development VM (2026-12-20, the study's 294k-sphere bed, 2 threads) the kick, body and half-kick passes,
+    which without it ran on one thread, became about 2x faster and the force pass 51 -> 39 ms; a whole swim step
+    1.08-1.17x (README, Benchmarks). Results are unchanged bit for bit (scheduling only); the price is cores
+    shown 100 % busy, and power on a laptop.
+
+    The loops are this process's children, in its session. With Linux's autogroup scheduling
+    (/proc/sys/kernel/sched_autogroup_enabled) CPU time is shared between sessions first, so busy loops started
+    from another session (``setsid``, another terminal) compete with the run as an equal group: measured, they
+    took the study's run from 12 to 6 swim steps per second. Idle priority only works inside the run's group."""
+    if _SPINNERS:
+        return len(_SPINNERS)
+    if not sys.platform.startswith("linux") or not hasattr(os, "SCHED_IDLE"):
+        return 0
+    n = (os.cpu_count() or 1) if count is None else int(count)
+    if n < 1:
+        raise ValueError(f"keep_cores_awake: count must be at least 1, got {count!r}")
+    for _ in range(n):
+        _SPINNERS.append(subprocess.Popen([sys.executable, "-c", KEEP_AWAKE_SPINNER, str(os.getpid())],
+                                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+    atexit.register(stop_keeping_awake)
+    return n
+
+
+def stop_keeping_awake() -> None:
+    """End the busy loops of :func:`keep_cores_awake` (also run at exit)."""
+    while _SPINNERS:
+        proc = _SPINNERS.pop()
+        proc.kill()
+        proc.wait()
 
 
 def is_initialised() -> bool:

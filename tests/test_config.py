@@ -61,6 +61,16 @@ def test_overrides_and_digest():
     assert SwimConfig.model_validate(a.resolved()) == a
 
 
+def test_scheduling_keys_are_in_no_digest():
+    """run.threads and run.keep_awake change how fast a run goes, not a bit of it: no digest sees them."""
+    base = load_config()
+    other = load_config(overrides=parse_overrides(["run.threads=1", "run.keep_awake=true"]))
+    assert other.run.keep_awake is True and base.run.keep_awake is False
+    assert other.digest() == base.digest() and other.drag_digest() == base.drag_digest()
+    with pytest.raises(ValueError, match="keep_awake"):
+        load_config(overrides=parse_overrides(["run.keep_awake=1"]))
+
+
 def test_shipped_configs_are_valid():
     from pathlib import Path
     configs = sorted(Path(__file__).resolve().parents[1].joinpath("configs").glob("*.toml"))

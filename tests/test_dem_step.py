@@ -192,8 +192,10 @@ def test_body_wrench_balances_particle_forces(taichi_runtime):
 
 
 def test_threads_bitwise_identical(tmp_path):
-    """The same busy system with 1 and 2 CPU threads, in spawned processes: identical bytes."""
+    """The same busy system with 1 and 2 CPU threads, in spawned processes: identical bytes (the 2-thread
+    process with its cores kept awake, ``dem.runtime.keep_cores_awake``: scheduling must not change a bit)."""
     code = ("import sys, numpy as np, dem.runtime as rt; rt.init('cpu', int(sys.argv[1]));"
+            "int(sys.argv[1]) == 2 and rt.keep_cores_awake();"
             "from dem.verify import reproducibility_case as c; np.savez(sys.argv[2], **c(steps=200, "
             "tangential=sys.argv[3]))")
     env = dict(os.environ, PYTHONHASHSEED="0")
@@ -255,6 +257,45 @@ def test_kinetic_energy_and_dt(taichi_runtime):
         0.5 * np.sum(0.4 * d["mass"] * d["radius"]**2 * np.sum(d["angular_velocity"]**2, 1))
     assert diagnostics.kinetic_energy(engine, state) == pytest.approx(ke, rel=1e-12)
     assert engine.dt == model.dt
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
+def test_keep_cores_awake_runs_idle_priority_loops_that_end_with_the_process():
+    """Once per process, at SCHED_IDLE, stopped on request, and killed with the process that started them."""
+    import signal
+    import time
+    code = ("import sys, time, dem.runtime as rt; n = rt.keep_cores_awake(2); m = rt.keep_cores_awake(5);"
+            "print(n, m, *[p.pid for p in rt._SPINNERS], flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        n, m, *pids = map(int, proc.stdout.readline().split())
+        assert (n, m, len(pids)) == (2, 2, 2)             # the second call starts no more
+        deadline = time.time() + 20
+        while not all(os.sched_getscheduler(p) == os.SCHED_IDLE for p in pids):   # each sets it when it starts
+            assert time.time() < deadline
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)                  # no atexit: only PR_SET_PDEATHSIG can end them
+        proc.wait()
+        proc.stdout.close()
+    deadline = time.time() + 20
+    while any(_alive(p) for p in pids):
+        assert time.time() < deadline, "a busy loop outlived the process that started it"
+        time.sleep(0.05)
+    assert dem.runtime.keep_cores_awake(1) == 1           # and in this process: stopped on request
+    pid = dem.runtime._SPINNERS[0].pid
+    dem.runtime.stop_keeping_awake()
+    assert not dem.runtime._SPINNERS and not _alive(pid)
+    with pytest.raises(ValueError, match="count"):
+        dem.runtime.keep_cores_awake(0)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def test_runtime_init_is_idempotent_and_refuses_other_settings(taichi_runtime):

@@ -21,7 +21,8 @@ this schema; it is defined once, here.
              friction coefficients stay in [particles] (friction, wall_friction) and [robot] (friction).
 [run]        dt [s] (0: from the Hertz contact time), threads, arch (cpu, cuda, vulkan; not metal: no f64),
              output_every, checkpoint_every [steps], resettle_time [s] (settling after burial), snapshot_frames
-             (frames of the bed-slice snapshots a swim writes to snapshots.h5 for its animation; 0: none)
+             (frames of the bed-slice snapshots a swim writes to snapshots.h5 for its animation; 0: none),
+             keep_awake (true: one idle-priority busy loop per core while the run lasts; faster on a VM)
 [rft]        law (preset or law file), frame (middle, average, optimal)
 [campaign]   (``sandswim campaign`` only; ``sandswim swim`` validates and ignores it) name, law, sweeps, groups,
              workers, [campaign.prediction], [campaign.outputs], [campaign.convergence]: see
@@ -149,6 +150,9 @@ class RunConfig(_Section):
     resettle_time: float = Field(0.2, ge=0)
     snapshot_frames: int = Field(300, ge=0, le=5000, description="frames of the slice snapshots (snapshots.h5) "
                                  "over a swim; 0: none. An observer only: not in the run digest")
+    keep_awake: bool = Field(False, strict=True, description="one idle-priority busy loop per core while the run "
+                             "lasts (dem.runtime.keep_cores_awake): faster on VMs whose idle vCPUs halt; the "
+                             "same bits; not in any digest")
 
     @model_validator(mode="after")
     def _arch(self):
@@ -313,9 +317,9 @@ class SwimConfig(_Section):
         version (names run folders; checkpoints and summaries carry it). Left out (``NOT_IN_RUN_DIGEST``): [rft]
         (the comparison's law and frame: computed by ``validation.analysis.compare``, not by the run), [drag],
         run.threads (results are bitwise the same for any thread count), run.checkpoint_every (a resumed run
-        equals an unbroken one) and run.snapshot_frames (an observer that only reads). run.output_every is in: it
-        changes the stored record. robot.start_x is in only when not 0: at 0 the digest is that of a config
-        before the key existed."""
+        equals an unbroken one), run.snapshot_frames (an observer that only reads) and run.keep_awake (scheduling
+        only). run.output_every is in: it changes the stored record. robot.start_x is in only when not 0: at 0
+        the digest is that of a config before the key existed."""
         resolved = self.resolved()
         if self.robot.start_x == 0:
             del resolved["robot"]["start_x"]
@@ -334,10 +338,11 @@ class SwimConfig(_Section):
 
 
 #: config keys a run digest leaves out: section -> None (the whole table) or the keys of the section
-NOT_IN_RUN_DIGEST = {"rft": None, "drag": None, "run": ("threads", "checkpoint_every", "snapshot_frames")}
+NOT_IN_RUN_DIGEST = {"rft": None, "drag": None,
+                     "run": ("threads", "checkpoint_every", "snapshot_frames", "keep_awake")}
 #: config keys the drag digest leaves out
 NOT_IN_DRAG_DIGEST = {"gait": None, "rft": None, "robot": ("total_mass", "vertical", "start_x"),
-                      "run": ("threads", "output_every", "checkpoint_every", "snapshot_frames")}
+                      "run": ("threads", "output_every", "checkpoint_every", "snapshot_frames", "keep_awake")}
 
 
 def _digest(resolved: dict, leave_out: dict) -> str:

@@ -18,6 +18,9 @@
 # PROVENANCE.md. THREADS is run.threads (in no digest; default 2 for the single runs base and drag_paper_link, 1
 # for the campaigns); WORKERS the campaigns' runs at once (`sandswim campaign run --workers`, default 2): two runs
 # side by side on one core each give 1.33x the throughput of one on two threads (configs/validation_study.toml).
+# KEEP_AWAKE is run.keep_awake (default true; in no digest): one idle-priority busy loop per core while a run lasts,
+# since on these VMs an idle vCPU halts and every parallel loop of a step then waits for it to wake (README,
+# Benchmarks: the study's bed steps 1.17x faster on 2 threads with it, the same bits).
 # The job's log is results/validation/logs/<date>-<steps>.log (not committed); the kill command it prints stops the running step
 # with a checkpoint of its current step (dem.simulation). DRY_RUN=1 prints the commands instead of running them.
 set -euo pipefail
@@ -36,6 +39,7 @@ fi
 SINGLE_THREADS=${THREADS:-2}
 THREADS=${THREADS:-1}
 WORKERS=${WORKERS:-2}
+KEEP_AWAKE=${KEEP_AWAKE:-true}
 PY="$ROOT/.venv/bin/python"
 LOGS=${SANDSWIM_LOGS:-results/validation/logs}
 mkdir -p "$LOGS"
@@ -54,7 +58,8 @@ one_run() {  # the study's run $1 alone, as the campaign's worker would run it (
 import sys
 from validation.campaign import execute_run, run_dir
 from validation.config import load_campaign, parse_overrides
-r = load_campaign('configs/validation_study.toml', parse_overrides(['run.threads=$SINGLE_THREADS'])).runs()[$1]
+r = load_campaign('configs/validation_study.toml',
+                  parse_overrides(['run.threads=$SINGLE_THREADS', 'run.keep_awake=$KEEP_AWAKE'])).runs()[$1]
 print(f'run {r.index} [{r.label()}] {r.digest} (progress: its progress.log)', flush=True)
 o = execute_run(r.config.resolved(), str(run_dir('$ROOT/results/validation/study', r)))
 print(o['status'], o.get('error') or '', flush=True)
@@ -65,17 +70,17 @@ sys.exit(o['status'] not in ('finished', 'skipped'))")
 }
 
 run_steps() {
-  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS (single runs $SINGLE_THREADS), workers $WORKERS, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
+  echo "commit $COMMIT, snapshot $SNAP, threads $THREADS (single runs $SINGLE_THREADS), workers $WORKERS, keep_awake $KEEP_AWAKE, started $(date -u +%FT%TZ), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
   for step in "$@"; do
     echo "== $step $(date -u +%FT%TZ)"
     case $step in
-      base) sandswim swim configs/validation_study.toml --set run.threads="$SINGLE_THREADS" \
+      base) sandswim swim configs/validation_study.toml --set run.threads="$SINGLE_THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --out "$ROOT/results/validation/study/runs/$base_digest" ;;
-      drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$SINGLE_THREADS" \
+      drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$SINGLE_THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --out "$ROOT/results/validation/drag_paper_link" ;;
-      study) sandswim campaign run configs/validation_study.toml --set run.threads="$THREADS" \
+      study) sandswim campaign run configs/validation_study.toml --set run.threads="$THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --workers "$WORKERS" --out "$ROOT/results/validation/study" ;;
-      validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" \
+      validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --workers "$WORKERS" --out "$ROOT/results/validation/validation" ;;
       study:*) one_run "${step#study:}" ;;
     esac
@@ -85,7 +90,7 @@ run_steps() {
   done
 }
 
-export SNAP PY ROOT COMMIT THREADS SINGLE_THREADS WORKERS base_digest DRY_RUN
+export SNAP PY ROOT COMMIT THREADS SINGLE_THREADS WORKERS KEEP_AWAKE base_digest DRY_RUN
 # its own process group (setsid), so that one kill reaches the run itself, which checkpoints and stops
 setsid nohup bash -c "$(declare -f sandswim one_run run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
 echo "started $* (process group $!): log $LOG; stop with: kill -TERM -- -$!"

@@ -93,7 +93,7 @@ Outputs in ``out_dir`` (all written under a temporary name, then renamed):
   another drag digest are ignored).
 
 No Taichi work happens at import; ``run_drag`` initialises ``dem.runtime`` (cfg.run.arch, cfg.run.threads) unless
-the process already has a runtime (then it uses that one).
+the process already has a runtime of that arch (then it uses that one; ``validation.runs.medium.ensure_runtime``).
 """
 
 from __future__ import annotations
@@ -326,7 +326,6 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
     progress: show a progress bar when stdout is a terminal (False: never).
     Errors in the setup (link too close to a wall, unwritable out_dir) are raised before any DEM work.
     """
-    from dem import runtime
     from dem.io import ensure_writable_dir
     from dem.progress import ProgressDisplay
 
@@ -336,8 +335,7 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
     out = ensure_writable_dir(out_dir, what="drag output directory")
     parts = ensure_writable_dir(out / "parts", what="drag parts directory")
     digest = cfg.drag_digest()
-    if not runtime.is_initialised():
-        runtime.init(cfg.run.arch, cfg.run.threads)
+    medium.ensure_runtime(cfg)
     d = cfg.drag
     psi = np.radians(np.asarray(sorted(set(d.angles_deg)), float))
     speeds = np.asarray(d.speeds, float)

@@ -24,10 +24,13 @@ def ensure_runtime(cfg) -> dict:
     """Initialise the process's Taichi runtime for the config, or accept the one already running.
 
     A runtime already started with another thread count is fine: the engine's results do not depend on the
-    number of threads (bitwise). Another arch is not, and is an error.
+    number of threads (bitwise). Another arch is not, and is an error. ``run.keep_awake`` (CPU only) starts the
+    process's idle-priority busy loops (``dem.runtime.keep_cores_awake``).
     """
     from dem import runtime
 
+    if cfg.run.keep_awake and cfg.run.arch == "cpu":
+        runtime.keep_cores_awake()
     if not runtime.is_initialised():
         return runtime.init(arch=cfg.run.arch, threads=cfg.run.threads)
     current = runtime.settings()
