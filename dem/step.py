@@ -264,8 +264,9 @@ def body_reduce(bodies: ti.template(), b, n_blocks):
 
 @ti.kernel
 def unpack_bodies(packed: S2, body_x: V1, body_rot: M1, body_v: V1, body_w: V1, n_bodies: ti.i32):
-    """``Engine.set_bodies``: one upload per step, rows (position 3, rotation 9 row-major, velocity 3,
-    angular velocity 3), unpacked into the state's body arrays (plain arguments: a cheaper launch)."""
+    """``Engine.set_bodies``: the caller's rows (position 3, rotation 9 row-major, velocity 3, angular velocity 3),
+    a NumPy array read in place (one launch per step, no upload of its own), unpacked into the state's body
+    arrays (plain arguments: a cheaper launch)."""
     ti.loop_config(serialize=True)
     for b in range(n_bodies):
         body_x[b] = vec3(packed[b, 0], packed[b, 1], packed[b, 2])
@@ -671,8 +672,12 @@ class Engine:
         self._block_r = ti.ndarray(ti.f64, shape=n_blocks)
         self._body_near = ti.ndarray(ti.i32, shape=(max(b, 1), n_blocks))
         self._body_touch = ti.ndarray(ti.i32, shape=(max(b, 1), n_blocks))
-        self._body_out = ti.ndarray(ti.f64, shape=(max(b, 1), 24))
-        self._body_out.fill(0)
+        # On the CPU the kernels write the packed wrench straight into host memory (a NumPy array as the pack's
+        # member), so reading it costs no launch; on a GPU it is a device array, downloaded once per evaluation.
+        on_cpu = runtime.settings()["actual_arch"] in runtime.CPU_ARCHS
+        self._body_out = np.zeros((max(b, 1), 24)) if on_cpu else ti.ndarray(ti.f64, shape=(max(b, 1), 24))
+        if not on_cpu:
+            self._body_out.fill(0)
         self._body_out_host = None
         half = np.ones((max(b, 1), 3))
         half[:b] = state.body_half_extents
@@ -908,12 +913,8 @@ class Engine:
                 raise ValueError(f"body {name} must be finite")
         if b == 0:
             return
-        packed = np.concatenate([pos, rot.reshape(b, 9), vel, ang], axis=1)
-        nd = getattr(state, "_body_in", None)
-        if nd is None:
-            nd = state._body_in = ti.ndarray(ti.f64, shape=(b, 18))
-        nd.from_numpy(packed)
-        unpack_bodies(nd, state.body_position, state.body_rotation, state.body_velocity,
+        packed = np.concatenate([pos, rot.reshape(b, 9), vel, ang], axis=1)   # the kernel reads it in place
+        unpack_bodies(packed, state.body_position, state.body_rotation, state.body_velocity,
                       state.body_angular_velocity, b)
 
     def body_wrenches(self, state: State) -> tuple[np.ndarray, np.ndarray]:
@@ -930,7 +931,8 @@ class Engine:
             return np.concatenate([state.body_force.to_numpy()[:b], state.body_torque.to_numpy()[:b],
                                    np.zeros((b, 18))], axis=1)
         if self._body_out_host is None:
-            self._body_out_host = self._body_out.to_numpy()[:b]
+            out = self._body_out
+            self._body_out_host = out[:b].copy() if isinstance(out, np.ndarray) else out.to_numpy()[:b]
         return self._body_out_host
 
     def body_face_forces(self, state: State) -> np.ndarray:
