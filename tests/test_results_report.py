@@ -222,7 +222,7 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
                 if r.group == "circle.base")
     assert f"commit {head}" in text and (tmp_path / "snap" / head / "dem" / "step.py").exists()
     assert text.index("== base") < text.index("== study")
-    assert f"swim configs/validation_study.toml --set run.threads=1 --out {ROOT}/results/validation/study/runs/{base}" \
-        in text
-    assert "campaign run configs/validation_study.toml --set run.threads=1 --workers 2" in text
-    assert "threads 1 (single runs 1), workers 2" in text
+    assert (f"swim configs/validation_study.toml --set run.threads=1 --set run.keep_awake=true --out "
+            f"{ROOT}/results/validation/study/runs/{base}") in text
+    assert "campaign run configs/validation_study.toml --set run.threads=1 --set run.keep_awake=true --workers 2" in text
+    assert "threads 1 (single runs 1), workers 2, keep_awake true" in text
