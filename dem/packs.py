@@ -9,8 +9,7 @@ given by name, a missing or misspelt member is refused when the kernel is called
              per-block partial sums, n_bodies; the body-contact cull: block_lo, block_hi (per block of particles:
              the box of its build positions), block_r (its largest radius), body_margin (skin/2), body_near
              (B, blocks) i32 (block may touch body), body_touch (B, blocks) i32 (block may hold body history);
-             body_out (B, 24): force, torque, the 6 face forces packed for one download per step (on the CPU a
-             NumPy array the kernels write in place: no download at all)
+             body_out (B, 24): force, torque, the 6 face forces packed for one download per step
   Neighbours nbr (N, capacity) i32 partner indices, nbr_count (N,) i32
   History    pair_hist (N, capacity), wall_hist (N, 6), body_hist (N, B): tangential history per contact slot
              (HISTORY_DIM components: the Mindlin displacement xi (3) and the contact radius a of the last step)

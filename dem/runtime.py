@@ -25,7 +25,7 @@ _SPINNERS: list = []
 
 SUPPORTED_ARCHS = ("cpu", "cuda", "vulkan", "gpu")
 REFUSED_ARCHS = {"metal": "Metal has no f64 (double precision), which the DEM engine needs throughout"}
-CPU_ARCHS = ("x64", "arm64", "cpu")  # Taichi's names of a CPU backend (settings()["actual_arch"])
+_CPU_ARCHS = ("x64", "arm64", "cpu")
 
 
 class ArchUnavailableError(ValueError):
@@ -68,7 +68,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     with contextlib.redirect_stdout(sys.stderr):  # Taichi announces its arch on stdout; keep stdout for results
         ti.init(**kwargs)
     actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
-    if arch != "cpu" and actual in CPU_ARCHS:
+    if arch != "cpu" and actual in _CPU_ARCHS:
         ti.reset()                     # drop the CPU runtime Taichi fell back to; init may be called again
         raise ArchUnavailableError(
             f"arch {arch!r} is not available on this machine (Taichi found no usable "

@@ -672,12 +672,11 @@ class Engine:
         self._block_r = ti.ndarray(ti.f64, shape=n_blocks)
         self._body_near = ti.ndarray(ti.i32, shape=(max(b, 1), n_blocks))
         self._body_touch = ti.ndarray(ti.i32, shape=(max(b, 1), n_blocks))
-        # On the CPU the kernels write the packed wrench straight into host memory (a NumPy array as the pack's
-        # member), so reading it costs no launch; on a GPU it is a device array, downloaded once per evaluation.
-        on_cpu = runtime.settings()["actual_arch"] in runtime.CPU_ARCHS
-        self._body_out = np.zeros((max(b, 1), 24)) if on_cpu else ti.ndarray(ti.f64, shape=(max(b, 1), 24))
-        if not on_cpu:
-            self._body_out.fill(0)
+        # A device array downloaded once per evaluation. (A NumPy array as the pack's member, which the kernels
+        # would write in place, saves that download's launch, 0.3-0.5 ms, but made every step's launch of the
+        # pack about 0.9 ms dearer on the CPU: ci_small swim, 2026-12-20.)
+        self._body_out = ti.ndarray(ti.f64, shape=(max(b, 1), 24))
+        self._body_out.fill(0)
         self._body_out_host = None
         half = np.ones((max(b, 1), 3))
         half[:b] = state.body_half_extents
@@ -931,8 +930,7 @@ class Engine:
             return np.concatenate([state.body_force.to_numpy()[:b], state.body_torque.to_numpy()[:b],
                                    np.zeros((b, 18))], axis=1)
         if self._body_out_host is None:
-            out = self._body_out
-            self._body_out_host = out[:b].copy() if isinstance(out, np.ndarray) else out.to_numpy()[:b]
+            self._body_out_host = self._body_out.to_numpy()[:b]
         return self._body_out_host
 
     def body_face_forces(self, state: State) -> np.ndarray:
