@@ -100,8 +100,8 @@ def keep_cores_awake(count: int | None = None) -> int:
     any other thread of its group (the kernel preempts it at once for a woken worker). On the 2-core
     development VM (2026-12-20, the study's 294k-sphere bed, 2 threads) the kick, body and half-kick passes,
     which without it ran on one thread, became about 2x faster and the force pass 51 -> 39 ms; a whole swim step
-    1.08-1.17x (README, Benchmarks). Results are unchanged bit for bit (scheduling only); the price is cores
-    shown 100 % busy, and power on a laptop.
+    1.08-1.17x (README, Benchmarks). On a contended host (steal 26-46 %) it made no difference. Results are
+    unchanged bit for bit (scheduling only); the price is cores shown 100 % busy, and power on a laptop.
 
     The loops are this process's children, in its session. With Linux's autogroup scheduling
     (/proc/sys/kernel/sched_autogroup_enabled) CPU time is shared between sessions first, so busy loops started
