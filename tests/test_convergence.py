@@ -130,7 +130,10 @@ def test_effects_noise_floor_budget_and_verdicts_match_hand_computations(tmp_pat
     # noise: the seeds' 2-cycle means beside the base's first two cycles (0.051), std ddof 1, over |0.051|
     seeds = [0.051, 0.052, 0.048, 0.050]
     seed_rel = np.std(seeds, ddof=1) / 0.051
-    cycle_rel = np.std(BASE, ddof=1) / math.sqrt(2) / 0.051
+    # cycles: the pooled variance of the base (3 degrees of freedom) and the three 2-cycle seed runs (1 each)
+    pooled_var = (3 * np.var(BASE, ddof=1) + 2 * (0.001 ** 2 + 0.001 ** 2 + 0.0)) / 6
+    cycle_rel = math.sqrt(pooled_var) / math.sqrt(2) / 0.051
+    assert c["noise"]["cycle_runs"] == [0, 1, 2, 3] and c["noise"]["cycle_dof"] == 6
     assert c["noise"]["window_cycles"] == 2
     assert c["noise"]["seed_std_relative"] == pytest.approx(seed_rel, rel=1e-9)
     assert c["noise"]["cycle_std_error_relative"] == pytest.approx(cycle_rel, rel=1e-9)
@@ -222,8 +225,26 @@ def test_start_up_cycles_are_skipped_in_a_common_window(tmp_path):
     assert c["noise"]["window_cycles"] == 1
     assert c["noise"]["seed_std_relative"] == pytest.approx(np.std([0.050, 0.053, 0.047, 0.050], ddof=1) / 0.05)
     assert c["base"]["first_cycle_vs_rest"] == pytest.approx(0.040 / 0.050 - 1)
+    # the seeds have one clear cycle each: only the base's three clear cycles give the cycle noise
+    assert c["noise"]["cycle_runs"] == [0] and c["noise"]["cycle_dof"] == 2
+    assert c["noise"]["cycle_std_error_relative"] == pytest.approx(np.std([0.050, 0.052, 0.048], ddof=1) / 0.05)
     # the stiffness run has 2 cycles: 1 after the skip, against the base's cycle 1
     assert rows_by_group(c)["circle.stiffness.x2"]["effect"] == pytest.approx(0.053 / 0.050 - 1)
+
+
+def test_a_base_of_one_clear_cycle_gets_its_cycle_noise_from_longer_seed_runs(tmp_path):
+    # the study's own case: a 2-cycle base (1 clear cycle after the start-up) beside 3-cycle seed runs
+    values = dict(VALUES)
+    values["circle.base"] = per_cycle_x([0.0989, 0.0902])
+    values["circle.seeds bed.seed=1"] = per_cycle_x([0.0989, 0.0912, 0.0890])
+    text = FAKE.replace('set = {{ "gait.cycles" = 4 }}', 'set = {{ "gait.cycles" = 2 }}')
+    out, _ = fake_campaign(tmp_path, values, skip=1, text=text, missing=("circle.seeds bed.seed=2",
+                                                                         "circle.seeds bed.seed=3"))
+    nz = convergence.analyse(out)["studies"]["circle"]["noise"]
+    assert nz["window_cycles"] == 1 and nz["cycle_runs"] == [1] and nz["cycle_dof"] == 1
+    assert nz["cycle_std_error_relative"] == pytest.approx(abs(0.0912 - 0.0890) / math.sqrt(2) / 0.0902)
+    assert nz["seed_std_relative"] == pytest.approx(abs(0.0912 - 0.0902) / math.sqrt(2) / 0.0902)
+    assert nz["from"] == "cycles" and nz["floor"] == pytest.approx(nz["cycle_std_error_relative"])
 
 
 def test_missing_runs_are_rows_without_effects(tmp_path):

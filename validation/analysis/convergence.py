@@ -18,8 +18,11 @@ factor run's:
 - effect = (F - B) / |B| (signed, relative);
 - noise floor = the larger of (a) the seed noise: the standard deviation (ddof = 1) over the base and its seed
   runs of each one's n_ref-cycle mean, and (b) the cycle noise: the standard error of an n_ref-cycle mean from the
-  base's cycle-to-cycle spread, std(base cycles after skip, ddof = 1) / sqrt(n_ref); both relative to |B| of the
-  base's first n_ref cycles after skip, with n_ref the seed runs' window (else the factor runs' smallest window).
+  cycle-to-cycle spread, s / sqrt(n_ref), with s the pooled standard deviation of the cycles after skip over the
+  base and its seed runs (replicates of one configuration: s^2 = sum (n_i - 1) s_i^2 / sum (n_i - 1) over the runs
+  with at least two such cycles, so a base of one clear cycle still gets a cycle noise from 3-cycle seed runs);
+  both relative to |B| of the base's first n_ref cycles after skip, with n_ref the seed runs' window (else the
+  factor runs' smallest window).
   (A difference of two independent means has sqrt(2) times this spread: "below the noise" is the stricter test.)
 - verdict: "converged" when |effect| < tolerance (default 5 %) or |effect| < noise floor, else "not converged";
 - interaction: a run whose varied keys are exactly the union of two or three single-factor runs' (same values) is
@@ -277,20 +280,27 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
     seed_values = [b_ref] + [window_mean(r["per_cycle"], comp, skip, n_ref) for _, r in seeds_ok]
     seed_rel = (float(np.std(seed_values, ddof=1)) / abs(b_ref)
                 if len(seed_values) > 1 and abs(b_ref) > SMALL else float("nan"))
-    cycle_rel = (float(later.std(ddof=1)) / math.sqrt(n_ref) / abs(b_ref)
-                 if later.size > 1 and abs(b_ref) > SMALL else float("nan"))
+    # the base and its seed runs are replicates of one configuration: pool their cycle-to-cycle variances
+    replicates = [(base_entry["index"], later)] + [(e["index"], r["per_cycle"][skip:, comp]) for e, r in seeds_ok]
+    pooled = [(i, v) for i, v in replicates if v.size > 1]
+    dof = sum(v.size - 1 for _, v in pooled)
+    cycle_std = (math.sqrt(sum((v.size - 1) * float(v.var(ddof=1)) for _, v in pooled) / dof)
+                 if dof else float("nan"))
+    cycle_rel = cycle_std / math.sqrt(n_ref) / abs(b_ref) if dof and abs(b_ref) > SMALL else float("nan")
     finite = [v for v in (seed_rel, cycle_rel) if np.isfinite(v)]
     noise = max(finite) if finite else float("nan")
     result["seeds"] = {"indices": [base_entry["index"]] + [e["index"] for e, _ in seeds_ok],
                        "seeds": [base["config"]["bed"]["seed"]] + [r["config"]["bed"]["seed"] for _, r in seeds_ok],
                        "values": seed_values, "missing": [e["index"] for e, r in seeds if r is None]}
     result["noise"] = {"window_cycles": n_ref, "base_value": b_ref, "seed_std_relative": seed_rel,
-                       "cycle_std_error_relative": cycle_rel, "floor": noise,
+                       "cycle_std_error_relative": cycle_rel, "cycle_runs": [i for i, _ in pooled],
+                       "cycle_dof": dof, "floor": noise,
                        "from": ("seeds" if np.isfinite(seed_rel) and seed_rel >= (cycle_rel if np.isfinite(cycle_rel)
                                                                                   else -1) else
                                 "cycles" if np.isfinite(cycle_rel) else "none"),
-                       "estimator": "max(std over seeds (ddof 1) of n-cycle means, std of the base's cycles "
-                                    "(ddof 1) / sqrt(n)) / |base mean over the same n cycles|"}
+                       "estimator": "max(std over seeds (ddof 1) of n-cycle means, the pooled cycle-to-cycle "
+                                    "std of the base and its seed runs / sqrt(n)) / |base mean over the same n "
+                                    "cycles|"}
     for e, r in seeds:
         row = {"role": "seeds", "index": e["index"], "group": e["group"], "label": e["label"],
                "digest": e["digest"], "status": "no results" if r is None else "finished"}
@@ -549,7 +559,8 @@ def markdown_section(result: dict, out: Path) -> list[str]:
              "Each factor's signed relative effect on the base's displacement per cycle (middle-link frame; x "
              "for circles, theta for the figure-eight), (factor - base) / |base| over a common window of cycles "
              f"(start-up cycles left out: {result['skip_cycles']}), beside the noise floor (the larger of the "
-             "std over bed seeds and the base's cycle-to-cycle standard error). Verdict: converged when below "
+             "std over bed seeds and the cycle-to-cycle standard error pooled over the base and its seed runs). "
+             "Verdict: converged when below "
              f"{100 * result['tolerance']:.3g} % or below the noise. Data: "
              "[comparison/convergence.csv](comparison/convergence.csv), "
              "[comparison/convergence.json](comparison/convergence.json).", ""]
@@ -567,8 +578,10 @@ def markdown_section(result: dict, out: Path) -> list[str]:
                      f"{b['startup']['skip_cycles']}, cycles = {b['startup']['cycles']} (spread "
                      f"{_size(b['startup']['relative_spread'])} a cycle)." if b.get("startup") else "."),
                   f"- Noise floor ({nz['window_cycles']}-cycle means): seeds {_size(nz['seed_std_relative'])} "
-                  f"(bed seeds {st['seeds']['seeds']}), cycles {_size(nz['cycle_std_error_relative'])} -> "
-                  f"{_size(nz['floor'])} (from {nz['from']})."]
+                  f"(bed seeds {st['seeds']['seeds']}), cycles {_size(nz['cycle_std_error_relative'])} "
+                  f"(pooled over runs {nz['cycle_runs']}, {nz['cycle_dof']} "
+                  f"degree{'' if nz['cycle_dof'] == 1 else 's'} of freedom) -> {_size(nz['floor'])} "
+                  f"(from {nz['from']})."]
         lines += [_wall_line(st, result), ""]
         lines += ["| group | varies | cycles | effect | interaction | verdict |", "|---|---|---|---|---|---|"]
         for r in st["factors"]:
