@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "dem_throughput.py"
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "dem_throughput.py"
 
 
 def run_script(*args, timeout=600):
@@ -115,3 +116,29 @@ def test_tiled_bed_fills_the_larger_benchmark_box():
     out = subprocess.run([sys.executable, str(SCRIPT), "--particles", "1000", "--tile", "3"],
                          capture_output=True, text=True)
     assert out.returncode != 0 and "--tile" in out.stderr
+
+
+PARTS = SCRIPT.parent / "force_pass_parts.py"
+
+
+def test_force_pass_parts_on_a_swim_checkpoint(tmp_path):
+    """benchmarks/force_pass_parts.py on a ci_small swim stopped after a few steps: the pair list holds each
+    list entry's pair once (the Verlet list is symmetric: entries = 2 x pairs) and the parts are timed."""
+    run = tmp_path / "swim"
+    code = ("import sys; from validation.config import load_config, parse_overrides; "
+            "from validation.runs.swim import run_swim; "
+            f"cfg = load_config('{ROOT / 'configs' / 'ci_small.toml'}', parse_overrides(['run.threads=1'])); "
+            f"r = run_swim(cfg, '{run}', progress=None, stop_after=20); sys.exit(r['finished'])")
+    made = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert made.returncode == 0, made.stderr[-3000:]
+    out = subprocess.run([sys.executable, str(PARTS), str(run), "--threads", "1", "--reps", "2"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout[out.stdout.index("{"):])
+    assert result["step"] == 20 and result["particles"] > 1000
+    assert result["entries"] == 2 * result["pairs"] > 0
+    for part in ("compute_forces", "pairs", "gather", "triad"):
+        assert result["parts"][part]["ms"] > 0
+    assert result["triad_gb_s"] > 0 and result["parts"]["pairs"]["bytes"] > 80 * result["pairs"]
+    missing = subprocess.run([sys.executable, str(PARTS), str(tmp_path / "nothing")], capture_output=True, text=True)
+    assert missing.returncode != 0 and "run_dir" in missing.stderr
