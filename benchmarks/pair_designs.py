@@ -2,6 +2,7 @@
 (issue 9 item 1: measure before building).
 
     python benchmarks/pair_designs.py --particles 20000 --threads 1 --reps 300
+    python benchmarks/pair_designs.py --run-dir RUN_DIR --threads 1 --reps 10   # a swim checkpoint's bed
 
 Takes the settled benchmark bed of ``benchmarks/dem_throughput.py`` from the bed cache (settle it once with that
 script), binds the real engine to it and copies out its memory order, its Verlet list (both directions) and its
@@ -42,10 +43,17 @@ ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 ap.add_argument("--particles", type=int, default=20000)
 ap.add_argument("--threads", type=int, default=1)
 ap.add_argument("--reps", type=int, default=300)
+ap.add_argument("--run-dir", type=Path, default=None,
+                help="a swim folder (config.json, checkpoint.h5): its bed instead of the benchmark bed "
+                     "(benchmarks/force_pass_parts.py's swim_engine; --particles is then ignored)")
+ap.add_argument("--keep-awake", action="store_true",
+                help="one idle-priority busy loop per core meanwhile (dem.runtime.keep_cores_awake)")
 args = ap.parse_args()
 THREADS, STEPS = args.threads, args.reps
 
 from dem import runtime  # noqa: E402
+if args.keep_awake:
+    runtime.keep_cores_awake()
 runtime.init("cpu", threads=THREADS)
 import taichi as ti  # noqa: E402
 
@@ -53,8 +61,12 @@ import dem.bed as bedmod  # noqa: E402
 from dem.contact import hvec, pair_force, vec3  # noqa: E402
 from dem_throughput import cached_bed  # noqa: E402
 
-model, parts = cached_bed(args.particles)
-engine, state = bedmod.make_engine_and_state(model, parts)
+if args.run_dir is None:
+    model, parts = cached_bed(args.particles)
+    engine, state = bedmod.make_engine_and_state(model, parts)
+else:
+    from force_pass_parts import swim_engine  # noqa: E402
+    engine, state, _ = swim_engine(args.run_dir)
 d = state.to_numpy()
 n = state.n_particles
 pos, rad, mass, vel, omg = d["position"], d["radius"], d["mass"], d["velocity"], d["angular_velocity"]
@@ -356,6 +368,9 @@ designs = {
                                   gather(FPAIR, FSIGN, CNT, PF, PTI, PTJ, F, T, n)),
 }
 out = {"n": n, "threads": THREADS, "load_average_1min": os.getloadavg()[0], "pairs": n_pairs, "list_entries_full": float(cnt.mean()), "contacts_per_particle": 2 * contacts / n,
+       "keep_awake": args.keep_awake,
+       # chunked_half_direct's pairs whose j lies beyond i's chunk (atomics here; a real version defers them)
+       "cross_chunk_pairs": float(np.mean(pairs[:, 1] >= (pairs[:, 0] // -(-n // CHUNKS) + 1) * -(-n // CHUNKS))),
        "designs": {}}
 ref = None
 for name, fn in designs.items():
