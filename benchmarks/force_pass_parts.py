@@ -46,6 +46,24 @@ def traffic(n: int, pairs: int, entries: int) -> dict:
             "gather": entries * ENTRY_BYTES + n * GATHER_PARTICLE_BYTES}
 
 
+def swim_engine(run_dir: Path):
+    """(engine, state, step) of a swim folder's checkpoint: its model from config.json as ``sandswim swim``
+    builds it, the state as saved, the Verlet and pair lists built (the Taichi runtime must be up)."""
+    from dem.checkpoint import read_checkpoint
+    from dem.state import State
+    from dem.step import Engine
+    from validation.config import SwimConfig
+    from validation.runs.swim import swim_model_and_schedule
+
+    cfg = SwimConfig.model_validate(json.loads((run_dir / "config.json").read_text()))
+    model, _ = swim_model_and_schedule(cfg)
+    ck = read_checkpoint(run_dir / "checkpoint.h5")
+    state = State.from_numpy(ck.state)
+    engine = Engine(model)
+    engine.prepare(state)
+    return engine, state, ck.step
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", type=Path, help="a swim folder with config.json and checkpoint.h5")
@@ -66,19 +84,10 @@ def main(argv=None) -> int:
     runtime.init("cpu", threads=args.threads)
     import taichi as ti
 
-    from dem.checkpoint import read_checkpoint
     from dem.packs import I2, History, Neighbours, Pairs, Particles, World
-    from dem.state import State
-    from dem.step import Engine, compute_forces, pair_one, particle_forces
-    from validation.config import SwimConfig
-    from validation.runs.swim import swim_model_and_schedule
+    from dem.step import compute_forces, pair_one, particle_forces
 
-    cfg = SwimConfig.model_validate(json.loads((args.run_dir / "config.json").read_text()))
-    model, _ = swim_model_and_schedule(cfg)
-    ck = read_checkpoint(args.run_dir / "checkpoint.h5")
-    state = State.from_numpy(ck.state)
-    engine = Engine(model)
-    engine.prepare(state)
+    engine, state, step = swim_engine(args.run_dir)
     if engine.uses_history or engine.two_sided:
         ap.error("run_dir: a Coulomb (no-history) pair-once run is what this measures")
     n = state.n_particles
@@ -129,7 +138,7 @@ def main(argv=None) -> int:
     for name, nbytes in bytes_.items():
         timings[name].update(bytes=nbytes, achieved_gb_s=nbytes / (timings[name]["ms"] * 1e-3) / 1e9,
                              bound_ms=1e3 * nbytes / bandwidth)
-    out = {"run_dir": str(args.run_dir), "step": ck.step, "particles": n, "pairs": n_pairs, "entries": entries,
+    out = {"run_dir": str(args.run_dir), "step": step, "particles": n, "pairs": n_pairs, "entries": entries,
            "threads": args.threads, "keep_awake": args.keep_awake, "reps": args.reps,
            "triad_gb_s": bandwidth / 1e9, "ns_per_pair": {k: 1e6 * timings[k]["ms"] / n_pairs
                                                           for k in ("compute_forces", "pairs", "gather")},
