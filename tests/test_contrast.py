@@ -284,6 +284,31 @@ def test_a_calibrated_v2_law_gets_its_side_law_and_regenerates_after_a_move(tmp_
     assert "`campaign_side_only`" in (dest / "report.md").read_text()
 
 
+def test_a_contrast_law_file_beside_the_folder_is_recorded_relative_and_moves_with_it(tmp_path):
+    """A law file outside the campaign folder (results/validation/drag_paper_link/ beside a study's folder): the
+    manifest records it relative to the folder, so a clone of both elsewhere regenerates the same comparison."""
+    import subprocess
+    import sys
+
+    law_files(tmp_path)
+    out = tmp_path / "out"
+    run(tmp_path, "plastic-6mm", out, name="beside")
+    manifest = json.loads((out / "campaign.json").read_text())
+    assert manifest["config"]["campaign"]["prediction"]["contrast"] == ["plastic-6mm", "viscous",
+                                                                        "../viscous_x7.json"]
+    before = (out / "comparison" / "contrast.csv").read_text()
+    dest = tmp_path / "clone"
+    shutil.copytree(out, dest / "out")
+    shutil.copy2(tmp_path / "viscous_x7.json", dest / "viscous_x7.json")
+    shutil.rmtree(out)
+    (tmp_path / "viscous_x7.json").unlink()
+    (dest / "out" / "comparison" / "contrast.csv").unlink()
+    r = subprocess.run([sys.executable, "-m", "validation.cli", "campaign", "report", str(dest / "out")],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (dest / "out" / "comparison" / "contrast.csv").read_text() == before
+
+
 def test_a_contrast_law_file_that_is_gone_is_named_before_any_comparison(contrast_campaign, tmp_path):
     from validation.analysis.compare import compare_campaign
 

@@ -6,6 +6,7 @@ Its own module so that the runner (which writes it) and the analysis (which read
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from dem.io import atomic_write_text
@@ -21,8 +22,11 @@ def build_manifest(campaign, runs, out: Path, source, law, outcomes) -> dict:
                      "digest": run.digest, "dir": str(Path("runs") / run.digest),
                      "status": o.get("status", "pending"), "error": o.get("error"),
                      "wall_s": o.get("wall_s")})
+    config = campaign.campaign_resolved()
+    prediction = config["campaign"]["prediction"]
+    prediction["contrast"] = [recorded_law(c, out) for c in prediction["contrast"]]
     return {"format": "sandswim-campaign", "format_version": 1, "name": campaign.campaign.name,
-            "source": None if source is None else str(source), "config": campaign.campaign_resolved(),
+            "source": None if source is None else str(source), "config": config,
             "law": law, "runs": rows}
 
 
@@ -82,21 +86,28 @@ def read_manifest(out) -> dict:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: unreadable ({err})") from None
     manifest = check_manifest(manifest, path)
-    law = manifest["law"]
-    if isinstance(law, str) and law.endswith(".json") and not Path(law).is_absolute():
-        manifest["law"] = str((Path(out) / law).resolve())  # a law inside the folder (calibration/...) moves with it
+    manifest["law"] = _resolved_law(manifest["law"], out)
+    prediction = manifest["config"]["campaign"]["prediction"]
+    if "contrast" in prediction:
+        prediction["contrast"] = [_resolved_law(c, out) for c in prediction["contrast"]]
     return manifest
 
 
 def recorded_law(law: str, out) -> str:
-    """The law as the manifest records it: a law file inside the campaign folder (the calibration's drag_law.json)
-    relative to it, so that a moved or copied folder still finds it; anything else as it is."""
+    """The law as the manifest records it: a law file relative to the campaign folder (the calibration's
+    calibration/<digest>/drag_law.json inside it, or e.g. ../drag_paper_link/drag_law_v2.json beside it), so that
+    the folder and its laws moved or cloned together (a repository checkout) still find each other; anything
+    else (a preset's name) as it is."""
     if not (isinstance(law, str) and law.endswith(".json") and Path(law).is_file()):
         return law
-    try:
-        return str(Path(law).resolve().relative_to(Path(out).resolve()))
-    except ValueError:
-        return law
+    return os.path.relpath(Path(law).resolve(), Path(out).resolve())
+
+
+def _resolved_law(law, out):
+    """A manifest's recorded law (``recorded_law``) as a path to read: relative law files against the folder."""
+    if isinstance(law, str) and law.endswith(".json") and not Path(law).is_absolute():
+        return str((Path(out) / law).resolve())
+    return law
 
 
 def run_file_problem(directory: Path, digest: str) -> str | None:
