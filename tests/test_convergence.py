@@ -389,6 +389,17 @@ def test_drag_paper_link_config():
     check_drag(cfg)  # no drag comes too close to a wall
 
 
+def test_drag_wake_config_drags_back_through_the_wake_in_the_validation_bed():
+    from validation.config import load_config
+    from validation.runs.drag import check_drag
+    cfg = load_config(ROOT / "configs" / "drag_wake.toml")
+    assert cfg.drag.return_pass and cfg.drag.angles_deg == (0.0, 90.0) and cfg.drag.lengths_in_links == (1.0,)
+    # the validation bed's medium: its settled bed is the calibration drags' (one bed key, one settling)
+    assert convergence.bed_identity(cfg) == convergence.bed_identity(load_campaign(ROOT / "configs" /
+                                                                                   "validation.toml"))
+    check_drag(cfg)  # no drag (out or back) comes too close to a wall
+
+
 def test_the_start_up_rule():
     # the first cycle 20 % low: skipped; the rest spread 2 % a cycle: 2 cycles suffice (0.02 / sqrt(2) < 2.5 %)
     d = convergence.startup_decision([0.040, 0.050, 0.051, 0.049])

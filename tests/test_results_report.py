@@ -209,7 +209,8 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
                THREADS="1", WORKERS="2")
     bad = subprocess.run(["bash", str(script), "base", "nonsense"], env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "nonsense" in bad.stderr and not (tmp_path / "logs").exists()
-    r = subprocess.run(["bash", str(script), "base", "study"], env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(["bash", str(script), "base", "drag_wake", "study"], env=env, capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 0, r.stderr
     for _ in range(300):
         logs = list((tmp_path / "logs").glob("*.log"))
@@ -221,7 +222,9 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
     base = next(r.digest for r in load_campaign(ROOT / "configs" / "validation_study.toml").runs()
                 if r.group == "circle.base")
     assert f"commit {head}" in text and (tmp_path / "snap" / head / "dem" / "step.py").exists()
-    assert text.index("== base") < text.index("== study")
+    assert text.index("== base") < text.index("== drag_wake") < text.index("== study")
+    assert (f"drag configs/drag_wake.toml --set run.threads=1 --set run.keep_awake=true --out "
+            f"{ROOT}/results/validation/drag_wake") in text
     assert (f"swim configs/validation_study.toml --set run.threads=1 --set run.keep_awake=true --out "
             f"{ROOT}/results/validation/study/runs/{base}") in text
     assert "campaign run configs/validation_study.toml --set run.threads=1 --set run.keep_awake=true --workers 2" in text

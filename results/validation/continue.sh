@@ -7,6 +7,7 @@
 # Steps (each resumes from its checkpoint or parts, and skips what is finished; results/validation/README.md):
 #   base             the study's circle.base alone (`sandswim swim configs/validation_study.toml`: the same run)
 #   drag_paper_link  configs/drag_paper_link.toml's drag (issue 11 item 3)
+#   drag_wake        configs/drag_wake.toml's drag and return pass through its own wake (issue 11 item 6)
 #   study            the convergence campaign, configs/validation_study.toml
 #   validation       the comparison campaign, configs/validation.toml
 #   study:N          the study's run N alone (its index in the campaign, 0-19), on THREADS (default 2) threads,
@@ -26,9 +27,9 @@
 set -euo pipefail
 ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 cd "$ROOT"
-[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, study, validation)" >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, drag_wake, study, study:N, validation)" >&2; exit 2; }
 for step in "$@"; do
-  case $step in base|drag_paper_link|study|validation|study:[0-9]|study:[0-9][0-9]) ;;
+  case $step in base|drag_paper_link|drag_wake|study|validation|study:[0-9]|study:[0-9][0-9]) ;;
     *) echo "$0: unknown step '$step'" >&2; exit 2;; esac
 done
 COMMIT=$(git rev-parse HEAD)
@@ -78,6 +79,8 @@ run_steps() {
                 --out "$ROOT/results/validation/study/runs/$base_digest" ;;
       drag_paper_link) sandswim drag configs/drag_paper_link.toml --set run.threads="$SINGLE_THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --out "$ROOT/results/validation/drag_paper_link" ;;
+      drag_wake) sandswim drag configs/drag_wake.toml --set run.threads="$SINGLE_THREADS" --set run.keep_awake="$KEEP_AWAKE" \
+                --out "$ROOT/results/validation/drag_wake" ;;
       study) sandswim campaign run configs/validation_study.toml --set run.threads="$THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --workers "$WORKERS" --out "$ROOT/results/validation/study" ;;
       validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" --set run.keep_awake="$KEEP_AWAKE" \
