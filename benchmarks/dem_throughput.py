@@ -138,6 +138,8 @@ def parse_args(argv=None):
     p.add_argument("--keep-lammps-dir", default=None, help="write the LAMMPS files here and keep them")
     p.add_argument("--keep-awake", action="store_true", help="one idle-priority busy loop per core meanwhile "
                    "(dem.runtime.keep_cores_awake; the load average then counts them)")
+    p.add_argument("--fixed-point", action="store_true", help="sum the contacts in 64-bit fixed point "
+                   "(Engine.fixed_point_sums, issue 9's candidate; not the default)")
     p.add_argument("--memory-probe", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.particles < 10:
@@ -205,10 +207,10 @@ def subset_lowest(particles: dict, n: int) -> dict:
     return out
 
 
-def time_engine(model, particles, warmup: int, steps: int) -> dict:
+def time_engine(model, particles, warmup: int, steps: int, fixed_point_sums: bool = False) -> dict:
     import taichi as ti
 
-    engine, state = bedmod.make_engine_and_state(model, particles)
+    engine, state = bedmod.make_engine_and_state(model, particles, fixed_point_sums)
     engine.step(state, warmup)
     ti.sync()
     rebuilds0 = engine.rebuilds
@@ -248,7 +250,7 @@ def memory_probe(args) -> None:
     model, spec = benchmark_bed(args.particles, args.seed)
     particles, _ = get_bed(args, model, spec)
     particles = subset_lowest(particles, args.memory_probe)
-    engine, state = bedmod.make_engine_and_state(model, particles)
+    engine, state = bedmod.make_engine_and_state(model, particles, args.fixed_point)
     del particles
     engine.step(state, 20)
     gc.collect()
@@ -261,7 +263,7 @@ def measure_memory(args) -> dict:
     for n in (args.particles, args.particles // 2):
         cmd = [sys.executable, str(Path(__file__).resolve()), "--particles", str(args.particles),
                "--threads", str(args.threads), "--arch", args.arch, "--seed", str(args.seed),
-               "--memory-probe", str(n), "--steps", "1"]
+               "--memory-probe", str(n), "--steps", "1"] + (["--fixed-point"] if args.fixed_point else [])
         if args.cache_dir:
             cmd += ["--cache-dir", args.cache_dir]
         if args.unsettled:
@@ -379,8 +381,9 @@ def main(argv=None) -> int:
         bed_info = {**bed_info, "tiled_from": args.particles // args.tile**2, "tile": args.tile}
     else:
         particles, bed_info = get_bed(args, model, spec)
-    timing = time_engine(model, particles, args.warmup, args.steps)
+    timing = time_engine(model, particles, args.warmup, args.steps, args.fixed_point)
     result = {"particles": args.particles, "threads": args.threads, "keep_awake": args.keep_awake,
+              "fixed_point_sums": args.fixed_point,
               "particle_steps_per_s": timing["particle_steps_per_s"],
               "memory_bytes_per_particle": None,
               "field_bytes_per_particle": timing["field_bytes_per_particle"],

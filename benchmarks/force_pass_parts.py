@@ -9,6 +9,8 @@ still writing them). The engine is rebuilt from the checkpoint (the same bed, me
 pair list) and, on it:
 
 - ``compute_forces``: the engine's whole force pass (pairs + gather, walls; no bodies), as a step runs it;
+- ``compute_forces_fixed_point``: the same with ``Engine.fixed_point_sums`` (a second engine on the same
+  checkpoint: each particle's half of its pairs, the sums as 64-bit fixed-point integers by atomics);
 - ``pairs``: the pair pass alone (``dem.step.pair_one`` over the pair list: each pair's force and two torques
   into the pair arrays);
 - ``gather``: the per-particle pass alone (``dem.step.particle_forces``: gravity, each list entry's pair result
@@ -46,9 +48,10 @@ def traffic(n: int, pairs: int, entries: int) -> dict:
             "gather": entries * ENTRY_BYTES + n * GATHER_PARTICLE_BYTES}
 
 
-def swim_engine(run_dir: Path):
+def swim_engine(run_dir: Path, fixed_point_sums: bool = False):
     """(engine, state, step) of a swim folder's checkpoint: its model from config.json as ``sandswim swim``
-    builds it, the state as saved, the Verlet and pair lists built (the Taichi runtime must be up)."""
+    builds it, the state as saved, the Verlet and pair lists built (the Taichi runtime must be up);
+    ``fixed_point_sums``: ``Engine.fixed_point_sums`` for it."""
     from dem.checkpoint import read_checkpoint
     from dem.state import State
     from dem.step import Engine
@@ -60,6 +63,7 @@ def swim_engine(run_dir: Path):
     ck = read_checkpoint(run_dir / "checkpoint.h5")
     state = State.from_numpy(ck.state)
     engine = Engine(model)
+    engine.fixed_point_sums = fixed_point_sums
     engine.prepare(state)
     return engine, state, ck.step
 
@@ -85,9 +89,10 @@ def main(argv=None) -> int:
     import taichi as ti
 
     from dem.packs import I2, History, Neighbours, Pairs, Particles, World
-    from dem.step import compute_forces, pair_one, particle_forces
+    from dem.step import SUMS_FIXED_POINT, SUMS_GATHER, compute_forces, pair_one, particle_forces
 
     engine, state, step = swim_engine(args.run_dir)
+    fixed, _, _ = swim_engine(args.run_dir, fixed_point_sums=True)
     if engine.uses_history or engine.two_sided:
         ap.error("run_dir: a Coulomb (no-history) pair-once run is what this measures")
     n = state.n_particles
@@ -102,7 +107,7 @@ def main(argv=None) -> int:
     @ti.kernel
     def gather_only(p: Particles, nb: Neighbours, world: World, hist: History, pairs: Pairs):
         for i in range(p.n):
-            particle_forces(p, nb, world, hist, pairs, i, False, False)
+            particle_forces(p, nb, world, hist, pairs, i, False, SUMS_GATHER)
 
     length = 9 * n_pairs
     a, b, c = (ti.ndarray(ti.f64, shape=length) for _ in range(3))
@@ -115,10 +120,12 @@ def main(argv=None) -> int:
         for k in range(a.shape[0]):
             a[k] = b[k] + s * c[k]
 
-    e = engine
+    e, fx = engine, fixed
     parts = {
         "compute_forces": lambda: compute_forces(e._pk, e._nb, e._world, e._hist, e._pairs, e._pair_slots, False,
-                                                 False, e._serial),
+                                                 SUMS_GATHER, e._serial),
+        "compute_forces_fixed_point": lambda: compute_forces(fx._pk, fx._nb, fx._world, fx._hist, fx._pairs,
+                                                             fx._pair_slots, False, SUMS_FIXED_POINT, fx._serial),
         "pairs": lambda: pairs_only(e._pk, e._pairs, e._world, e._hist, e._pair_slots),
         "gather": lambda: gather_only(e._pk, e._nb, e._world, e._hist, e._pairs),
         "triad": lambda: triad(a, b, c, 0.5),
@@ -141,7 +148,8 @@ def main(argv=None) -> int:
     out = {"run_dir": str(args.run_dir), "step": step, "particles": n, "pairs": n_pairs, "entries": entries,
            "threads": args.threads, "keep_awake": args.keep_awake, "reps": args.reps,
            "triad_gb_s": bandwidth / 1e9, "ns_per_pair": {k: 1e6 * timings[k]["ms"] / n_pairs
-                                                          for k in ("compute_forces", "pairs", "gather")},
+                                                          for k in ("compute_forces", "compute_forces_fixed_point",
+                                                                    "pairs", "gather")},
            "parts": timings,
            "load_average_1min": round(os.getloadavg()[0], 2)}
     print(json.dumps(out, indent=1))

@@ -12,6 +12,7 @@ figure. Each is timed after a warm-up (kernel compilation, first neighbour build
 extrapolated to a whole cycle: seconds_per_cycle = seconds_per_step * steps_per_cycle.
 
     python benchmarks/swim_speed.py [--threads 2] [--steps 300] [--paper-particles 500000] [--skip-paper] [--breakdown]
+        [--fixed-point]
 """
 
 import argparse
@@ -102,6 +103,8 @@ def main():
     p.add_argument("--paper-particles", type=int, default=500_000)
     p.add_argument("--skip-paper", action="store_true")
     p.add_argument("--keep-awake", action="store_true", help="one idle-priority busy loop per core meanwhile")
+    p.add_argument("--fixed-point", action="store_true", help="the timed swims sum contacts in 64-bit fixed point "
+                   "(Engine.fixed_point_sums, issue 9's candidate; the cached bed is settled without)")
     p.add_argument("--breakdown", action="store_true",
                    help="also time the coupling's parts (ms per step: engine, coupling, wrench download, pose "
                         "upload, robot dynamics)")
@@ -114,9 +117,11 @@ def main():
     runtime.init("cpu", threads=args.threads)
     if args.keep_awake:
         runtime.keep_cores_awake()
-    out = {"threads": args.threads, "keep_awake": args.keep_awake}
+    out = {"threads": args.threads, "keep_awake": args.keep_awake, "fixed_point_sums": args.fixed_point}
     small = load_config(ROOT / "configs" / "ci_small.toml", parse_overrides([f"run.threads={args.threads}"]))
     bed, _ = settled_bed(small)
+    from dem.step import Engine
+    Engine.fixed_point_sums = args.fixed_point      # the engines made from here on (the timed swims)
     out["small"] = time_swim(small, bed, args.steps, args.warmup, args.breakdown)
     if not args.skip_paper:
         paper = load_config(None, parse_overrides(["run.resettle_time=0.0"]))

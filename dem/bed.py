@@ -658,8 +658,10 @@ def fill_particles(model, spec: BedSpec) -> tuple[dict[str, np.ndarray], float]:
     return particles, float(np.max(positions[:, 2] + radii))
 
 
-def make_engine_and_state(model, particles: Mapping[str, np.ndarray]):
-    """Engine and device state for host particle arrays (needs ``dem.runtime.init`` first)."""
+def make_engine_and_state(model, particles: Mapping[str, np.ndarray], fixed_point_sums: bool = False):
+    """Engine and device state for host particle arrays (needs ``dem.runtime.init`` first).
+    ``fixed_point_sums``: ``Engine.fixed_point_sums`` for this engine (benchmarks; beds are settled without:
+    the bed key does not name it)."""
     from dem.state import ParticleArrays, State
     from dem.step import Engine
 
@@ -669,6 +671,7 @@ def make_engine_and_state(model, particles: Mapping[str, np.ndarray]):
                             particle_id=particles["particle_id"])
     state = State.from_particles(arrays)
     engine = Engine(model)
+    engine.fixed_point_sums = bool(fixed_point_sums)
     engine.prepare(state)  # validates the state and the time step before any long work
     return engine, state
 

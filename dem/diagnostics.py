@@ -39,7 +39,8 @@ def momentum(engine, state) -> tuple[np.ndarray, np.ndarray]:
 def health(engine, state):
     """None when healthy, else (particle_id, reason) for the lowest-id bad particle: non-finite position,
     velocity, angular velocity or force, or a centre outside ``engine.model.container`` (beyond a wall or the
-    floor, or more than one container height above an open top).  Arrays a state does not have are skipped."""
+    floor, or more than one container height above an open top), or (``Engine.fixed_point_sums``) a contact
+    contribution out of the fixed-point range.  Arrays a state does not have are skipped."""
     d = state.to_numpy()
     pid = d["particle_id"]
     bad_reason = {}
@@ -58,6 +59,10 @@ def health(engine, state):
             (pos[:, 2] < lo[2]) | (pos[:, 2] > top)
     for i in np.flatnonzero(out):
         bad_reason.setdefault(int(pid[i]), f"left the container at {pos[i].tolist()} m")
+    fault = engine.fixed_point_fault()
+    if fault is not None:
+        bad_reason.setdefault(fault, "a contact force or torque beyond the fixed-point range (about 10^6 "
+                                     "lightest weights) or not finite")
     if not bad_reason:
         return None
     first = min(bad_reason)
@@ -106,5 +111,6 @@ def memory_bytes_per_particle(engine, state) -> float:
     pairs = pair_arrays["pr_i"].shape[0] / n if pair_arrays is not None else None
     parts = memory.per_particle_bytes(capacity=engine.grid.capacity, cells_per_particle=engine.grid.spec.n_cells / n,
                                       pairs_per_particle=pairs,
-                                      n_bodies=state.n_bodies, history=engine.uses_history)
+                                      n_bodies=state.n_bodies, history=engine.uses_history,
+                                      fixed_point=engine.fixed_point_sums)
     return float(sum(parts.values()))

@@ -17,6 +17,8 @@ Per particle (f64 = 8 B, i32 = 4 B, vec3 = 24 B):
             1.25 x the pairs when it grows (about half the list entries per particle), plus the entry -> pair
             map (capacity i32) and the first pair of each particle (i32)
                                    (80 or 88) * pairs/particle + 4 * capacity + 4
+            With fixed-point sums (``Engine.fixed_point_sums``) no per-pair results and no entry map, but each
+            particle's two i64 vec3 sums:          (8 or 16) * pairs/particle + 4 + 48
   bodies    per body per 64 particles: the partial wrench sums (2 vec3), the partial face forces (6 vec3)
             and the cull flags (2 i32); per 64 particles the block box (2 vec3) and radius
                                                            (200 * max(B, 1) + 56) / 64
@@ -44,16 +46,20 @@ ALLOCATOR_MARGIN = 1.25
 
 
 def per_particle_bytes(capacity: int, cells_per_particle: float, n_bodies: int = 0,
-                       history: bool = False, pairs_per_particle: float | None = None) -> dict[str, float]:
+                       history: bool = False, pairs_per_particle: float | None = None,
+                       fixed_point: bool = False) -> dict[str, float]:
     """Device bytes per particle by part (see the module docstring): state, scratch, grid, history, pairs, bodies.
     ``pairs_per_particle``: the pair arrays' size over N (default 1.25 x capacity / 2, the most a full list
-    of that capacity holds)."""
+    of that capacity holds); ``fixed_point``: the engine sums contacts in fixed point."""
     b = max(int(n_bodies), 1)
     hist = 0.0
     if history:
         hist = 2.0 * (8 * HISTORY_DIM + 4) * capacity + 8.0 * HISTORY_DIM * (6 + b)
     per = 1.25 * capacity / 2.0 if pairs_per_particle is None else float(pairs_per_particle)
-    pairs = (88.0 if history else 80.0) * per + 4.0 * capacity + 4.0
+    if fixed_point:
+        pairs = (16.0 if history else 8.0) * per + 4.0 + 48.0
+    else:
+        pairs = (88.0 if history else 80.0) * per + 4.0 * capacity + 4.0
     return {"state": 6 * 24 + 2 * 8 + 4.0, "scratch": 5 * 24 + 2 * 8 + 4.0,
             "grid": 4.0 * (4 + capacity) + 8.0 * cells_per_particle, "history": hist, "pairs": pairs,
             "bodies": (200.0 * b + 56.0) / BODY_BLOCK}

@@ -16,7 +16,10 @@ given by name, a missing or misspelt member is refused when the kernel is called
   Pairs      the pair list (pairs of the Verlet list, first sphere i < second j, in i's list order): pr_i, pr_j,
              the pair's force on i and torques on i and j (pr_f, pr_ti, pr_tj), entry_pair (N, capacity): the
              pair of each list entry (k when the particle is the pair's i, -k-1 when it is its j), pr_start
-             (N,) the first pair of each particle, pr_total (1,) the number of pairs
+             (N,) the first pair of each particle, pr_total (1,) the number of pairs; the fixed-point sums
+             (``Engine.fixed_point_sums``): fx_f, fx_t (N,) i64 vec3 each particle's contact force and torque in
+             units of 1/fx_fscale [N] and 1/fx_tscale [N m], fx_fault (1,) i32 the lowest particle id of a
+             contribution out of range (INT32_MAX: none).  Arrays a mode does not use have one element.
   Reordered  the reorder buffers a neighbour rebuild gathers the Particles into (x_to, v_to, ..., pid_to)
   Previous   the neighbour list, history and ids before a rebuild (old_nbr, old_nbr_count, old_pair, old_wall,
              old_body, old_pid), for carrying the history over
@@ -45,6 +48,7 @@ S1 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 S2 = ti.types.ndarray(dtype=ti.f64, ndim=2)
 I1 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 I2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
+Q1 = ti.types.ndarray(dtype=ti.types.vector(3, ti.i64), ndim=1)
 
 Particles = ti.types.argpack(x=V1, v=V1, w=V1, f=V1, t=V1, r=S1, m=S1, pid=I1, n=ti.i32)
 Bodies = ti.types.argpack(body_x=V1, body_rot=M1, body_half=V1, body_v=V1, body_w=V1, body_f=V1, body_t=V1,
@@ -53,7 +57,8 @@ Bodies = ti.types.argpack(body_x=V1, body_rot=M1, body_half=V1, body_v=V1, body_
                           n_bodies=ti.i32)
 Neighbours = ti.types.argpack(nbr=I2, nbr_count=I1)
 History = ti.types.argpack(pair_hist=H2, wall_hist=H2, body_hist=H2)
-Pairs = ti.types.argpack(pr_i=I1, pr_j=I1, pr_f=V1, pr_ti=V1, pr_tj=V1, entry_pair=I2, pr_start=I1, pr_total=I1)
+Pairs = ti.types.argpack(pr_i=I1, pr_j=I1, pr_f=V1, pr_ti=V1, pr_tj=V1, entry_pair=I2, pr_start=I1, pr_total=I1,
+                         fx_f=Q1, fx_t=Q1, fx_fault=I1, fx_fscale=ti.f64, fx_tscale=ti.f64)
 Reordered = ti.types.argpack(x_to=V1, v_to=V1, w_to=V1, f_to=V1, t_to=V1, r_to=S1, m_to=S1, pid_to=I1)
 Previous = ti.types.argpack(old_nbr=I2, old_nbr_count=I1, old_pair=H2, old_wall=H2, old_body=H2, old_pid=I1)
 World = ti.types.argpack(params=S2, wall_lo=vec3, wall_hi=vec3, n_planes=ti.i32, gravity=vec3, dt=ti.f64)

@@ -14,7 +14,10 @@ One call of ``Engine.step(state)`` advances t -> t + dt:
            Each pair is evaluated once first (the pair list, rebuilt with the Verlet list: force on i,
            torques on i and j; Mindlin laws: from i's tangential history slot, writing i's and j's), and the
            particle adds the pair's results in its list order (-F for the pair's second sphere): bit for bit
-           the sums of evaluating every pair from both sides (``Engine.two_sided``, the reference);
+           the sums of evaluating every pair from both sides (``Engine.two_sided``, the reference).
+           (``Engine.fixed_point_sums``, a candidate design, off by default: each particle's half of its
+           pairs in one pass, every pair's force and torques rounded to 64-bit fixed point and added by
+           integer atomics, whose sums do not depend on order; then gravity + the sum, and the walls);
        3c. bodies (``body_forces``), each particle-body contact evaluated once: per block of 64 particles
            (memory order) that may touch a body (cull: the block's build-position box widened by skin/2 and
            its largest radius against the body's world-axis box), each particle adds its body contacts in
@@ -49,11 +52,38 @@ from dem.contact import (HISTORY_DIM, box_geometry, hvec, law_row, mat3, pair_fo
                          pair_geometry, partner_history, rigid_force, vec3)
 from dem.grid import GridSpec, NeighbourGrid, gather_particles
 from dem.model import HISTORY_LAWS, Model
-from dem.packs import (I1, I2, M1, S2, V1, Bodies, Pairs, History, Neighbours, Overlaps, Particles, Previous, World,
+from dem.packs import (I1, I2, M1, Q1, S2, V1, Bodies, Pairs, History, Neighbours, Overlaps, Particles, Previous, World,
                        particles_of, reordered_of, refresh_reordered)
 from dem.state import HISTORY_KEYS, State
 
 BODY_BLOCK = 64   # particles per partial sum of the body wrenches (fixed: the reduction order must not vary)
+
+# How a particle's pair contacts are summed (a static kernel argument; ``Engine._sums``).
+SUMS_GATHER, SUMS_TWO_SIDED, SUMS_FIXED_POINT = 0, 1, 2
+STANDARD_GRAVITY = 9.80665     # [m/s^2]: the fixed-point unit is set by weight, whatever Model.gravity is
+FIXED_UNITS_PER_WEIGHT = 2.0 ** 36
+FIXED_LIMIT = 2.0 ** 56        # largest |contribution| in units (about 2^20 lightest weights): 128 of them
+                               # still sum below 2^63, so an i64 sum cannot wrap
+FIXED_NO_FAULT = 2 ** 31 - 1
+
+
+def fixed_point_scales(lightest_mass: float, largest_radius: float) -> tuple[float, float]:
+    """(force scale [1/N], torque scale [1/(N m)]) of the fixed-point contact sums: a force F is held as the
+    integer round(F * s_F), a torque T as round(T * s_T).
+
+    s_F = 2^round(log2(2^36 / W)), W = m_min g0 the lightest sphere's weight in standard gravity: one unit is
+    about W / 2^36 (1.5 x 10^-11 of a weight; rounding errs by half of that per contact), and the largest
+    contribution FIXED_LIMIT is about 2^20 W (10^6 weights: beyond it a run has blown up).
+    s_T = 2^round(log2(s_F / R_max)): a contact's torque arm is at most the largest radius, so torques get the
+    same range in weights x R_max.  Both are powers of two, so F * s_F and q / s_F are exact scalings: the f64
+    value of a particle's sum is exactly its integer sum of rounded contributions times the unit (while that
+    is below 2^53 units, about 2^17 W), and Newton's third law holds exactly (each pair adds +q and -q).
+    """
+    if not (lightest_mass > 0.0 and largest_radius > 0.0):
+        raise ValueError("fixed-point scales need a lightest mass > 0 kg and a largest radius > 0 m")
+    s_f = 2.0 ** round(np.log2(FIXED_UNITS_PER_WEIGHT / (lightest_mass * STANDARD_GRAVITY)))
+    s_t = 2.0 ** round(np.log2(s_f / largest_radius))
+    return float(s_f), float(s_t)
 
 
 @dataclass(frozen=True)
@@ -328,12 +358,67 @@ def pair_one(p: ti.template(), pairs: ti.template(), world: ti.template(), hist:
 
 
 @ti.func
+def to_fixed(a, scale, fault: ti.template(), pid):
+    """round(a * scale) per component as i64, saturating at +-FIXED_LIMIT; a component beyond it, or not
+    finite, records ``pid`` in ``fault[0]`` (atomic min: the lowest such id), which ``dem.diagnostics.health``
+    reports."""
+    out = ti.Vector([0, 0, 0], ti.i64)
+    for c in ti.static(range(3)):
+        b = a[c] * scale
+        if ti.abs(b) <= FIXED_LIMIT:                  # False for NaN
+            out[c] = ti.cast(ti.round(b), ti.i64)
+        else:
+            out[c] = ti.cast(ti.select(b > 0.0, FIXED_LIMIT, -FIXED_LIMIT), ti.i64)
+            ti.atomic_min(fault[0], pid)
+    return out
+
+
+@ti.func
+def pairs_fixed_point(p: ti.template(), pairs: ti.template(), world: ti.template(), hist: ti.template(),
+                      slots: ti.template(), i, history: ti.template()):
+    """``Engine.fixed_point_sums``: particle i's pairs (k in [pr_start[i], pr_start[i + 1]), j > i), each
+    evaluated once as in ``pair_one``; i's share summed locally in fixed point and added once, j's (-q(F),
+    q(T_j)) by i64 atomics.  Integer sums: the same bits in any order, on any number of threads."""
+    k_end = pairs.pr_total[0]
+    if i + 1 < p.n:
+        k_end = pairs.pr_start[i + 1]
+    xi = p.x[i]
+    vi = p.v[i]
+    wi = p.w[i]
+    ri = p.r[i]
+    mi = p.m[i]
+    fq = ti.Vector([0, 0, 0], ti.i64)
+    tq = ti.Vector([0, 0, 0], ti.i64)
+    for k in range(pairs.pr_start[i], k_end):
+        j = pairs.pr_j[k]
+        h_old = hvec(0.0, 0.0, 0.0, 0.0)
+        if ti.static(history):
+            h_old = hist.pair_hist[i, slots[k, 0]]
+        fp, tp, tpj, delta, hn = pair_force_both(xi, vi, wi, ri, mi, p.x[j], p.v[j], p.w[j], p.r[j], p.m[j],
+                                                 world.params, 0, h_old, world.dt)
+        if ti.static(history):
+            hist.pair_hist[i, slots[k, 0]] = hn
+            hist.pair_hist[j, slots[k, 1]] = partner_history(hn)
+        if delta > 0.0:
+            low = ti.min(p.pid[i], p.pid[j])
+            qf = to_fixed(fp, pairs.fx_fscale, pairs.fx_fault, low)
+            fq += qf
+            tq += to_fixed(tp, pairs.fx_tscale, pairs.fx_fault, low)
+            ti.atomic_sub(pairs.fx_f[j], qf)
+            ti.atomic_add(pairs.fx_t[j], to_fixed(tpj, pairs.fx_tscale, pairs.fx_fault, low))
+    ti.atomic_add(pairs.fx_f[i], fq)
+    ti.atomic_add(pairs.fx_t[i], tq)
+
+
+@ti.func
 def particle_forces(p: ti.template(), nb: ti.template(), world: ti.template(), hist: ti.template(),
-                    pairs: ti.template(), i, history: ti.template(), two_sided: ti.template()):
+                    pairs: ti.template(), i, history: ti.template(), sums: ti.template()):
     """``compute_forces`` for particle i: gravity, its Verlet-list partners in list order, the walls.
     The partner forces come from the pair pass (``pair_one``): -F for the pair's second sphere, the same bits
-    its own evaluation would give, added in the same list order.  ``two_sided``: the reference evaluation
-    instead (``Engine.two_sided``): i evaluates each partner itself, with its own history slot."""
+    its own evaluation would give, added in the same list order.  ``sums`` SUMS_TWO_SIDED: the reference
+    evaluation instead (``Engine.two_sided``): i evaluates each partner itself, with its own history slot;
+    SUMS_FIXED_POINT: gravity + the fixed-point sum of ``pairs_fixed_point`` (which is then zeroed for the
+    next evaluation)."""
     xi = p.x[i]
     vi = p.v[i]
     wi = p.w[i]
@@ -341,26 +426,32 @@ def particle_forces(p: ti.template(), nb: ti.template(), world: ti.template(), h
     mi = p.m[i]
     fi = mi * world.gravity
     ti_ = vec3(0.0, 0.0, 0.0)
-    for s in range(nb.nbr_count[i]):
-        if ti.static(two_sided):
-            j = nb.nbr[i, s]
-            h_old = hvec(0.0, 0.0, 0.0, 0.0)
-            if ti.static(history):
-                h_old = hist.pair_hist[i, s]
-            fp, tp, delta, hn = pair_force(xi, vi, wi, ri, mi, p.x[j], p.v[j], p.w[j], p.r[j], p.m[j],
-                                           world.params, 0, h_old, world.dt)
-            if ti.static(history):
-                hist.pair_hist[i, s] = hn
-            fi += fp
-            ti_ += tp
-        else:
-            e = pairs.entry_pair[i, s]
-            if e >= 0:
-                fi += pairs.pr_f[e]
-                ti_ += pairs.pr_ti[e]
+    if ti.static(sums == SUMS_FIXED_POINT):
+        fi += ti.cast(pairs.fx_f[i], ti.f64) * (1.0 / pairs.fx_fscale)
+        ti_ += ti.cast(pairs.fx_t[i], ti.f64) * (1.0 / pairs.fx_tscale)
+        pairs.fx_f[i] = ti.Vector([0, 0, 0], ti.i64)
+        pairs.fx_t[i] = ti.Vector([0, 0, 0], ti.i64)
+    else:
+        for s in range(nb.nbr_count[i]):
+            if ti.static(sums == SUMS_TWO_SIDED):
+                j = nb.nbr[i, s]
+                h_old = hvec(0.0, 0.0, 0.0, 0.0)
+                if ti.static(history):
+                    h_old = hist.pair_hist[i, s]
+                fp, tp, delta, hn = pair_force(xi, vi, wi, ri, mi, p.x[j], p.v[j], p.w[j], p.r[j], p.m[j],
+                                               world.params, 0, h_old, world.dt)
+                if ti.static(history):
+                    hist.pair_hist[i, s] = hn
+                fi += fp
+                ti_ += tp
             else:
-                fi += -pairs.pr_f[-e - 1]
-                ti_ += pairs.pr_tj[-e - 1]
+                e = pairs.entry_pair[i, s]
+                if e >= 0:
+                    fi += pairs.pr_f[e]
+                    ti_ += pairs.pr_ti[e]
+                else:
+                    fi += -pairs.pr_f[-e - 1]
+                    ti_ += pairs.pr_tj[-e - 1]
     for k in ti.static(range(6)):
         # Axis-aligned walls in Container.planes() order: x-low, x-high, y-low, y-high, floor, lid.
         if k < world.n_planes:
@@ -390,12 +481,13 @@ def particle_forces(p: ti.template(), nb: ti.template(), world: ti.template(), h
 
 
 @ti.kernel
-def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs, slots: I2, history: ti.template()) -> ti.i32:
-    """After every list build: the pair list, each pair (i, j > i) once, numbered in i's list order, and each
-    list entry's pair (``dem.packs.Pairs``); with ``history`` also each pair's two list entries (``slots``
-    (pairs, 2): i's entry of j, j's entry of i), where the two history slots of the pair live.  Returns the
-    number of pairs (entries beyond the pair arrays' size are not written: the caller grows them and calls
-    again)."""
+def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs, slots: I2, history: ti.template(),
+                entries: ti.template()) -> ti.i32:
+    """After every list build: the pair list, each pair (i, j > i) once, numbered in i's list order, and with
+    ``entries`` each list entry's pair (``dem.packs.Pairs``: the gather's map; the fixed-point sums do not use
+    it); with ``history`` also each pair's two list entries (``slots`` (pairs, 2): i's entry of j, j's entry
+    of i), where the two history slots of the pair live.  Returns the number of pairs (entries beyond the pair
+    arrays' size are not written: the caller grows them and calls again)."""
     for i in range(n):
         c = 0
         for s in range(nb.nbr_count[i]):
@@ -420,9 +512,10 @@ def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs, slots: I2, history: ti.
                     pairs.pr_j[k] = j
                     if ti.static(history):
                         slots[k, 0] = s
-                pairs.entry_pair[i, s] = k
+                if ti.static(entries):
+                    pairs.entry_pair[i, s] = k
                 k += 1
-            else:
+            elif ti.static(entries or history):
                 e = pairs.pr_start[j]
                 found = -1
                 for s2 in range(nb.nbr_count[j]):
@@ -432,7 +525,8 @@ def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs, slots: I2, history: ti.
                             found = e
                         elif jj > j:
                             e += 1
-                pairs.entry_pair[i, s] = -found - 1
+                if ti.static(entries):
+                    pairs.entry_pair[i, s] = -found - 1
                 if ti.static(history):
                     if found >= 0 and found < size:
                         slots[found, 1] = s
@@ -441,22 +535,26 @@ def build_pairs(n: ti.i32, nb: Neighbours, pairs: Pairs, slots: I2, history: ti.
 
 @ti.kernel
 def compute_forces(p: Particles, nb: Neighbours, world: World, hist: History, pairs: Pairs, slots: I2,
-                   history: ti.template(), two_sided: ti.template(), serial: ti.template()):
+                   history: ti.template(), sums: ti.template(), serial: ti.template()):
     """Step 3b (``body_forces`` adds the bodies next): the pair pass first (each pair once), then each particle
-    sums its own contacts in list order (``two_sided``: the reference evaluation, no pair pass)."""
-    if ti.static(not two_sided):
+    sums its own contacts in list order (``sums``: see ``particle_forces``; SUMS_TWO_SIDED has no pair pass)."""
+    if ti.static(sums == SUMS_GATHER):
         ti.loop_config(serialize=serial)
         for k in range(pairs.pr_total[0]):
             pair_one(p, pairs, world, hist, slots, k, history)
+    if ti.static(sums == SUMS_FIXED_POINT):
+        ti.loop_config(serialize=serial)
+        for i in range(p.n):
+            pairs_fixed_point(p, pairs, world, hist, slots, i, history)
     ti.loop_config(serialize=serial)
     for i in range(p.n):
-        particle_forces(p, nb, world, hist, pairs, i, history, two_sided)
+        particle_forces(p, nb, world, hist, pairs, i, history, sums)
 
 
 @ti.kernel
 def advance(p: Particles, x_build: V1, nb: Neighbours, bodies: Bodies, world: World, hist: History, pairs: Pairs,
             slots: I2, inside_events: ti.types.ndarray(dtype=ti.i64, ndim=1), dt: ti.f64, kicks: ti.i32,
-            limit: ti.f64, history: ti.template(), two_sided: ti.template(), with_bodies: ti.template(),
+            limit: ti.f64, history: ti.template(), sums: ti.template(), with_bodies: ti.template(),
             final_kick: ti.template(), serial: ti.template()) -> ti.i32:
     """One whole step in one launch (the per-launch cost is ~0.05-0.1 ms on the CPU backend): step 1
     (``kick_drift``); then, if no particle moved more than sqrt(limit) = skin/2 since the build, steps 3b
@@ -471,16 +569,20 @@ def advance(p: Particles, x_build: V1, nb: Neighbours, bodies: Bodies, world: Wo
     count = 0
     if largest <= limit:                  # also False for a non-finite displacement: the caller rebuilds
         count = p.n
-    if ti.static(not two_sided):
+    if ti.static(sums == SUMS_GATHER):
         n_pairs = 0
         if count > 0:
             n_pairs = pairs.pr_total[0]
         ti.loop_config(serialize=serial)
         for k in range(n_pairs):
             pair_one(p, pairs, world, hist, slots, k, history)
+    if ti.static(sums == SUMS_FIXED_POINT):
+        ti.loop_config(serialize=serial)
+        for i in range(count):
+            pairs_fixed_point(p, pairs, world, hist, slots, i, history)
     ti.loop_config(serialize=serial)
     for i in range(count):
-        particle_forces(p, nb, world, hist, pairs, i, history, two_sided)
+        particle_forces(p, nb, world, hist, pairs, i, history, sums)
     if ti.static(with_bodies):
         n_blocks = (count + BODY_BLOCK - 1) // BODY_BLOCK
         ti.loop_config(serialize=serial)
@@ -591,9 +693,17 @@ class Engine:
     particle-particle contacts, every contact evaluated by each of its two spheres with its own history slot
     (the engine before pair-once).  The pair pass gives the very same bits for every particle and body
     result; a Mindlin history slot of a pair's second sphere may differ in the sign of a zero component
-    (``dem.contact.partner_history``)."""
+    (``dem.contact.partner_history``).
+
+    ``fixed_point_sums`` (set before the first step; a candidate design, off by default, not in any run digest
+    yet): the particle-particle contacts summed as 64-bit fixed-point integers (``pairs_fixed_point``, scales
+    :func:`fixed_point_scales`), deterministic by construction on any thread count or device, without the
+    gather's per-pair force arrays and entry map.  Other bits than the gather: each contact's force and torque
+    is rounded to about 10^-11 of the lightest weight (and weight x largest radius).  A contribution out of
+    range or not finite is reported by ``dem.diagnostics.health``."""
 
     two_sided = False
+    fixed_point_sums = False
 
     def __init__(self, model: Model, capacities: Capacities | None = None):
         runtime.require()
@@ -638,10 +748,28 @@ class Engine:
             self.model.body_law(state.n_bodies - 1)   # raises when a per-body law is missing
         return self.model.resolve_dt(float(radius.min()), float(mass.min()), max(state.n_bodies, 1))
 
+    @property
+    def _sums(self) -> int:
+        """The static kernel argument for how pair contacts are summed (SUMS_*)."""
+        if self.two_sided and self.fixed_point_sums:
+            raise ValueError("Engine.two_sided and Engine.fixed_point_sums exclude each other")
+        return SUMS_TWO_SIDED if self.two_sided else SUMS_FIXED_POINT if self.fixed_point_sums else SUMS_GATHER
+
+    def fixed_point_fault(self) -> int | None:
+        """With ``fixed_point_sums``: the lowest particle id of a contact contribution that was out of the
+        fixed-point range or not finite since the engine was made (None: none; always None otherwise)."""
+        if self._bound is None or not self.fixed_point_sums:
+            return None
+        low = int(self._pair_arrays["fx_fault"].to_numpy()[0])
+        return None if low == FIXED_NO_FAULT else low
+
     def _bind(self, state: State) -> None:
         self.dt = self.check_state(state)
+        self._sums                                 # refuses two exclusive modes before any work
         self._serial = state.n_particles < self.capacities.serial_below
         n, b = state.n_particles, state.n_bodies
+        d = state.to_numpy()
+        self._fixed_scales = fixed_point_scales(float(d["mass"].min()), float(d["radius"].max()))
         rows = [law_row(law, self.model.material, against) for law, against in self.model.laws(b)]
         table = np.array(rows)
         self._params = ti.ndarray(ti.f64, shape=table.shape)
@@ -650,7 +778,6 @@ class Engine:
                             wall_hi=ti.Vector(list(self.model.container.upper), dt=ti.f64),
                             n_planes=int(self._planes_np.shape[0]),
                             gravity=ti.Vector(list(self.model.gravity), dt=ti.f64), dt=float(self.dt))
-        d = state.to_numpy()
         r_max = float(d["radius"].max())
         cap = self.capacities
         self.skin = float(cap.skin) if cap.skin is not None else cap.skin_fraction * 2.0 * r_max
@@ -737,30 +864,47 @@ class Engine:
         its arrays grow (1.25 x) when the pairs do not fit."""
         n = max(state.n_particles, 1)
         g = self.grid
-        if getattr(self, "_pair_arrays", None) is None or self._pair_arrays["entry_pair"].shape != (n, g.capacity):
+        if getattr(self, "_pair_arrays", None) is None or self._pair_shape != (n, g.capacity):
             size = self._pair_arrays["pr_i"].shape[0] if getattr(self, "_pair_arrays", None) else max(n * 3, 16)
             self._pair_arrays = self._pair_storage(n, g.capacity, size)
             self._pair_slots = self._slot_storage(size)
+        entries = self._sums == SUMS_GATHER
+        self._pair_arrays["fx_fscale"], self._pair_arrays["fx_tscale"] = self._fixed_scales   # this state's
         while True:
             a = self._pair_arrays
             if not hasattr(self, "_pairs"):
                 self._pairs = Pairs(**a)
             for key, nd in a.items():
                 setattr(self._pairs, key, nd)
-            total = build_pairs(state.n_particles, self._nb, self._pairs, self._pair_slots, self.uses_history)
+            total = build_pairs(state.n_particles, self._nb, self._pairs, self._pair_slots, self.uses_history,
+                                entries)
             if total <= a["pr_i"].shape[0]:
                 break
             self._pair_arrays = self._pair_storage(n, g.capacity, int(total * 1.25) + 16)
             self._pair_slots = self._slot_storage(int(total * 1.25) + 16)
 
-    @staticmethod
-    def _pair_storage(n: int, capacity: int, size: int) -> dict:
-        vec = lambda: ti.Vector.ndarray(3, ti.f64, shape=size)  # noqa: E731
+    def _pair_storage(self, n: int, capacity: int, size: int) -> dict:
+        """The pair arrays (``dem.packs.Pairs``) of ``size`` pairs; those the summing mode does not use hold one
+        element (the gather's per-pair results and entry map with fixed-point sums, and the reverse)."""
+        self._pair_shape = (n, capacity)
+        fixed = self._sums == SUMS_FIXED_POINT
+        gathered = 1 if fixed else size
+        vec = lambda: ti.Vector.ndarray(3, ti.f64, shape=gathered)  # noqa: E731
+        sums = lambda: ti.Vector.ndarray(3, ti.i64, shape=n if fixed else 1)  # noqa: E731
         total = ti.ndarray(ti.i32, shape=1)
         total.fill(0)
-        return {"pr_i": ti.ndarray(ti.i32, shape=size), "pr_j": ti.ndarray(ti.i32, shape=size), "pr_f": vec(),
-                "pr_ti": vec(), "pr_tj": vec(), "entry_pair": ti.ndarray(ti.i32, shape=(n, capacity)),
-                "pr_start": ti.ndarray(ti.i32, shape=n), "pr_total": total}
+        fault = ti.ndarray(ti.i32, shape=1)
+        fault.fill(FIXED_NO_FAULT)
+        out = {"pr_i": ti.ndarray(ti.i32, shape=size), "pr_j": ti.ndarray(ti.i32, shape=size), "pr_f": vec(),
+               "pr_ti": vec(), "pr_tj": vec(),
+               "entry_pair": ti.ndarray(ti.i32, shape=(1, 1) if fixed else (n, capacity)),
+               "pr_start": ti.ndarray(ti.i32, shape=n), "pr_total": total, "fx_f": sums(), "fx_t": sums(),
+               "fx_fault": fault, "fx_fscale": self._fixed_scales[0], "fx_tscale": self._fixed_scales[1]}
+        out["fx_f"].fill(0)
+        out["fx_t"].fill(0)
+        if getattr(self, "_pair_arrays", None) is not None:      # a fault survives the arrays' growth
+            out["fx_fault"].copy_from(self._pair_arrays["fx_fault"])
+        return out
 
     def _slot_storage(self, size: int):
         """Each pair's two list entries (i's of j, j's of i), for the Mindlin laws' history slots (else a stub)."""
@@ -856,7 +1000,7 @@ class Engine:
     def _forces(self, state: State) -> None:
         self._body_out_host = None
         compute_forces(self._pk, self._nb, self._world, self._hist, self._pairs, self._pair_slots, self.uses_history,
-                       self.two_sided, self._serial)
+                       self._sums, self._serial)
         if state.n_bodies > 0:
             body_forces(self._pk, self._bodies, self._world, self._hist, self._inside_events, self.uses_history,
                         self._serial)
@@ -875,6 +1019,7 @@ class Engine:
         dt = self.dt
         n_steps = int(n_steps)
         with_bodies = state.n_bodies > 0
+        sums = self._sums
         self._body_out_host = None
         for k in range(n_steps):
             # Step 4 of the previous step is fused into this pass (kicks=2) except at the start of the call;
@@ -882,7 +1027,7 @@ class Engine:
             final = k == n_steps - 1
             done = advance(self._pk, state.position_at_build, self._nb, self._bodies, self._world, self._hist,
                            self._pairs, self._pair_slots, self._inside_events, dt, 1 if k == 0 else 2, limit,
-                           self.uses_history, self.two_sided, with_bodies, final, self._serial)
+                           self.uses_history, sums, with_bodies, final, self._serial)
             if not done:               # moved more than skin/2 (or non-finite: rebuilding surfaces it)
                 self._rebuild(state)
                 self._forces(state)

@@ -34,6 +34,13 @@ def test_benchmark_json_on_a_tiny_fill(tmp_path):
     # (seen: -2.6e5 B on a busy machine), so only its presence is checked here; the engine's own count is bounded.
     assert np.isfinite(result["memory_bytes_per_particle"])
     assert result["settled"] is False and result["steps"] == 20
+    assert result["fixed_point_sums"] is False
+    fixed = run_script("--particles", "500", "--threads", "1", "--steps", "20", "--warmup", "5", "--json",
+                       "--unsettled", "--no-memory", "--fixed-point", "--cache-dir", str(tmp_path))
+    check_common(fixed, 500, 1)
+    # no per-pair results and no entry map, two i64 vec3 sums per particle instead
+    assert fixed["fixed_point_sums"] is True
+    assert fixed["field_bytes_per_particle"] < result["field_bytes_per_particle"]
 
 
 def test_benchmark_rejects_bad_arguments(tmp_path):
@@ -137,7 +144,7 @@ def test_force_pass_parts_on_a_swim_checkpoint(tmp_path):
     result = json.loads(out.stdout[out.stdout.index("{"):])
     assert result["step"] == 20 and result["particles"] > 1000
     assert result["entries"] == 2 * result["pairs"] > 0
-    for part in ("compute_forces", "pairs", "gather", "triad"):
+    for part in ("compute_forces", "compute_forces_fixed_point", "pairs", "gather", "triad"):
         assert result["parts"][part]["ms"] > 0
     assert result["triad_gb_s"] > 0 and result["parts"]["pairs"]["bytes"] > 80 * result["pairs"]
     missing = subprocess.run([sys.executable, str(PARTS), str(tmp_path / "nothing")], capture_output=True, text=True)

@@ -100,3 +100,21 @@ def test_cli_verify_prints_only_json_lines_and_exits_zero():
     rows = [json.loads(line) for line in r.stdout.splitlines()]
     assert len(rows) >= 3 and all(row["passed"] for row in rows)
     assert {"name", "measured", "expected", "tolerance", "passed"} <= set(rows[0])
+
+
+def test_cli_verify_fixed_point_runs_the_checks_with_fixed_point_sums():
+    """`sandswim verify --fixed-point`: the momentum checks pass with the engines summing in fixed point, and the
+    cluster's linear-momentum drift differs from the default's (other sums: the flag reached the engines)."""
+    import json
+    import subprocess
+    import sys
+
+    rows = {}
+    for flag in ([], ["--fixed-point"]):
+        r = subprocess.run([sys.executable, "-m", "validation.cli", "verify", "--json", "--only", "momentum", *flag],
+                           capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+        rows[bool(flag)] = {row["name"]: row for row in map(json.loads, r.stdout.splitlines())}
+    for mode in rows.values():
+        assert mode and all(row["passed"] for row in mode.values())
+    assert rows[True]["momentum_linear"]["measured"] != rows[False]["momentum_linear"]["measured"]

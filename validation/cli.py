@@ -193,6 +193,9 @@ def cmd_verify(args):
         if not groups:
             raise UsageError(f"--only {args.only!r}: no such check; the checks are {', '.join(verify.CHECKS)}")
     init_runtime(args.arch, args.threads)
+    if args.fixed_point:
+        from dem.step import Engine
+        Engine.fixed_point_sums = True       # every engine of this process (the checks settle no cached bed)
     results = verify.run_checks(only=args.only)
     if not results:
         raise UsageError(f"--only {args.only!r}: no check matched; the checks are {', '.join(verify.CHECKS)}")
@@ -430,6 +433,8 @@ def build_parser():
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"),
                    help="Taichi arch (metal has no f64); an arch that is not there is an error")
+    p.add_argument("--fixed-point", action="store_true",
+                   help="sum the contacts in 64-bit fixed point (Engine.fixed_point_sums, a candidate design)")
     p.set_defaults(func=cmd_verify)
     return parser
 
