@@ -52,7 +52,7 @@ from dem.contact import (HISTORY_DIM, box_geometry, hvec, law_row, mat3, pair_fo
                          pair_geometry, partner_history, rigid_force, vec3)
 from dem.grid import GridSpec, NeighbourGrid, gather_particles
 from dem.model import HISTORY_LAWS, Model
-from dem.packs import (I1, I2, M1, Q1, S2, V1, Bodies, Pairs, History, Neighbours, Overlaps, Particles, Previous, World,
+from dem.packs import (I1, I2, M1, S2, V1, Bodies, Pairs, History, Neighbours, Overlaps, Particles, Previous, World,
                        particles_of, reordered_of, refresh_reordered)
 from dem.state import HISTORY_KEYS, State
 
