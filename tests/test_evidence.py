@@ -76,3 +76,44 @@ def test_evidence_reads_each_run_and_calibration(tmp_path):
     lines = evidence.markdown_section(tmp_path, manifest, rows)
     assert lines[0].startswith("## Evidence") and any(line.startswith("| 0: circle.base |") for line in lines)
     assert evidence.markdown_section(tmp_path / "empty", {"runs": []}, []) == []
+
+    # a drag run outside the campaign, named in [campaign.prediction] evidence_drags, follows the calibrations
+    wake = tmp_path.parent / "drag_wake"
+    wake.mkdir()
+    (wake / "drag_summary.json").write_text(json.dumps({
+        "law_speed": 0.04, "inertial_number": [0.056], "rate_dependence": [],
+        "wake": {"return_pass": True, "ratio_horizontal_min": 0.92, "ratio_horizontal_mean": 0.955,
+                 "ratio_horizontal_max": 0.99}}))
+    manifest["config"] = {"campaign": {"prediction": {"evidence_drags": [str(wake / "drag_summary.json")]}}}
+    said = [line for line in evidence.markdown_section(tmp_path, manifest, rows) if line.startswith("- ")]
+    assert said[0].startswith("- Calibration `calibration/d1`")
+    assert said[1].startswith("- Drag `../drag_wake`") and "first pass (horizontal force): 0.955" in said[1]
+    assert "../drag_wake" in evidence.html_section(tmp_path, manifest, rows)
+
+
+def test_evidence_drags_are_checked_when_the_config_loads_and_recorded_beside_the_campaign(tmp_path):
+    """[campaign.prediction] evidence_drags: a missing file is refused naming the key before any run; an existing
+    one is stored absolute in the config and relative to the campaign folder in its manifest, resolved on read."""
+    from pathlib import Path
+
+    from validation.campaign.manifest import build_manifest, read_manifest, write_manifest
+    from validation.config import load_campaign
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "configs" / "ci_small.toml").read_text()
+    drag = tmp_path / "drag_wake" / "drag_summary.json"
+    drag.parent.mkdir()
+    config = tmp_path / "campaign.toml"
+    config.write_text(text.replace("[campaign.prediction]\n",
+                                   '[campaign.prediction]\nevidence_drags = ["drag_wake/drag_summary.json"]\n', 1))
+    with pytest.raises(ValueError, match=r"campaign\.prediction\.evidence_drags\.0"):
+        load_campaign(config)
+    drag.write_text(json.dumps({"law_speed": 0.04}))
+    campaign = load_campaign(config)
+    assert campaign.campaign.prediction.evidence_drags == (str(drag.resolve()),)
+    out = tmp_path / "campaigns" / "ci_small"
+    out.mkdir(parents=True)
+    write_manifest(out, build_manifest(campaign, campaign.runs(), out, config, "plastic-6mm", {}))
+    stored = json.loads((out / "campaign.json").read_text())["config"]["campaign"]["prediction"]["evidence_drags"]
+    assert stored == ["../../drag_wake/drag_summary.json"]
+    assert read_manifest(out)["config"]["campaign"]["prediction"]["evidence_drags"] == [str(drag.resolve())]

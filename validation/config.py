@@ -213,13 +213,17 @@ class PredictionConfig(_Section):
     """How rft_model predicts each run's gait: connection grid (min, max, n) [rad], directions, steps per cycle,
     the number of amplitudes on the RFT curves of the sweep figures, and ``contrast``: more laws (presets or law
     files, relative to the config file's folder) every run is also predicted with, beside the comparison law
-    (``validation.analysis.compare``: comparison/contrast.csv). Analysis only: in no run's digest."""
+    (``validation.analysis.compare``: comparison/contrast.csv); ``evidence_drags``: drag_summary.json files of
+    drags run outside the campaign (relative to the config file's folder; e.g. configs/drag_wake.toml's), whose
+    rate, end-face and wake measures the report's Evidence section states beside the campaign's own calibration
+    drags (``validation.analysis.evidence``). Analysis only: in no run's digest."""
 
     grid: tuple[float, float, int] = (-2.5, 2.5, 41)
     directions: int = Field(24, ge=3)
     steps: int = Field(400, ge=8)
     curve_points: int = Field(25, ge=2)
     contrast: tuple[str, ...] = ("plastic-6mm", "viscous")
+    evidence_drags: tuple[str, ...] = ()
 
     @model_validator(mode="after")
     def _grid(self):
@@ -646,6 +650,29 @@ def _check_contrast_laws(laws, source_dir: Path | None) -> tuple[tuple[str, ...]
     return tuple(out), problems
 
 
+def _check_evidence_drags(files, source_dir: Path | None) -> tuple[tuple[str, ...], list[str]]:
+    """[campaign.prediction].evidence_drags as absolute paths (relative ones from the config file's folder, else
+    the working directory) and their problems: each an existing drag_summary.json that reads as a JSON object."""
+    out, problems = [], []
+    for i, value in enumerate(files):
+        path = Path(value).expanduser()
+        if not path.is_absolute() and source_dir is not None and (source_dir / path).exists():
+            path = source_dir / path
+        key = f"campaign.prediction.evidence_drags.{i}"
+        if path.name != "drag_summary.json" or not path.is_file():
+            problems.append(f"{key}: {value!r} is not an existing drag_summary.json (a `sandswim drag` output; "
+                            f"relative paths from the config's folder {source_dir})")
+        else:
+            try:
+                ok = isinstance(json.loads(path.read_text()), dict)
+            except (OSError, ValueError):
+                ok = False
+            if not ok:
+                problems.append(f"{key}: {value!r} does not read as a drag summary (a JSON object)")
+        out.append(str(path.resolve()) if path.is_file() else value)
+    return tuple(out), problems
+
+
 def _resolve_swept_laws(campaign: dict, source_dir: Path | None, problems: list[str]) -> dict:
     """rft.law values in [campaign] sweeps and groups' set/sweeps resolved like [rft].law (key path -> values)."""
     def fix_table(table, where, stop):
@@ -740,9 +767,10 @@ def load_campaign(path: str | Path | None = None, overrides: dict | None = None)
             problems.append(why)
         section = section.model_copy(update={"law": law})
         contrast, contrast_problems = _check_contrast_laws(section.prediction.contrast, source_dir)
-        problems += contrast_problems
+        drags, drag_problems = _check_evidence_drags(section.prediction.evidence_drags, source_dir)
+        problems += contrast_problems + drag_problems
         section = section.model_copy(update={"prediction": section.prediction.model_copy(
-            update={"contrast": contrast})})
+            update={"contrast": contrast, "evidence_drags": drags})})
         expanded, sweep_problems = expand_campaign(base, section)
         problems += sweep_problems
         for i, (group, values, run_data) in enumerate(expanded):  # (bad sweeps left out of the expansion)

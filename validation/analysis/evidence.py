@@ -11,7 +11,8 @@ Each assumption and the measure that tests it:
 - end faces: the calibration's end faces' share of F_par at psi = 0 (``faces.split.end_share_F_par``) and the
   Contrast section's side-law-alone rows;
 - an undisturbed bed: the calibration's return pass through its own wake over the first pass
-  (``wake.ratio_horizontal_*``, with ``drag.return_pass = true``);
+  (``wake.ratio_horizontal_*``, with ``drag.return_pass = true``), and that of any drag the campaign names in
+  ``[campaign.prediction] evidence_drags`` (e.g. configs/drag_wake.toml's, run outside the campaign);
 - depth: the free surface over the middle link at the end of a run (``surface_heave.per_link.cover_median`` against
   the nominal cover, robot.burial_depth) and the far field's change since the bed settled;
 - walls: the least distance of a link corner to a side wall (``wall_clearance``) and the cycles the comparison kept;
@@ -22,6 +23,7 @@ Each assumption and the measure that tests it:
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -72,17 +74,19 @@ def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
     return found
 
 
-def calibration_evidence(out: Path) -> list[dict]:
-    """One dict per calibration drag (``OUT/calibration/*/drag_summary.json``)."""
+def calibration_evidence(out: Path, evidence_drags=()) -> list[dict]:
+    """One dict per calibration drag (``OUT/calibration/*/drag_summary.json``), then per drag summary the
+    campaign names in ``[campaign.prediction] evidence_drags`` (drags run outside it, e.g. the wake drag)."""
     found = []
-    for path in sorted((out / "calibration").glob("*/drag_summary.json")):
+    named = [(Path(p), "drag") for p in evidence_drags]
+    for path, kind in [(p, "calibration") for p in sorted((out / "calibration").glob("*/drag_summary.json"))] + named:
         d = _load(path)
         if d is None:
             continue
         psi = list(_get(d, "faces", "psi_deg") or [])
         share = _get(d, "faces", "split", "end_share_F_par")
         found.append({
-            "folder": str(path.parent.relative_to(out)), "law_speed": d.get("law_speed"),
+            "kind": kind, "folder": os.path.relpath(path.parent, out), "law_speed": d.get("law_speed"),
             "inertial_number": d.get("inertial_number"),
             "rate": [(r["speed"], r["mean_ratio_to_slowest"]) for r in d.get("rate_dependence") or []],
             "end_share_F_par_psi0": share[psi.index(0.0)] if share and 0.0 in psi else None,
@@ -122,7 +126,7 @@ def calibration_statements(cals: list[dict]) -> list[str]:
         inertial = ", ".join(f"{i:.3g}" for i in (c["inertial_number"] or []))
         wake = c["wake_ratio"]
         said.append(
-            f"Calibration `{c['folder']}` (law speed {100 * (c['law_speed'] or 0):g} cm/s, inertial number "
+            f"{c['kind'].capitalize()} `{c['folder']}` (law speed {100 * (c['law_speed'] or 0):g} cm/s, inertial number "
             f"{inertial or 'not recorded'}): forces at the faster speeds over the slowest: {rate or 'one speed only'}; "
             f"end faces' share of F_par at psi = 0: {_f(c['end_share_F_par_psi0'], '{:.0%}') or 'not measured'}; "
             + (f"return pass through its own wake / first pass (horizontal force): {wake[1]:.3g} "
@@ -131,8 +135,13 @@ def calibration_statements(cals: list[dict]) -> list[str]:
     return said
 
 
+def _evidence_drags(manifest: dict) -> list:
+    return list(((manifest.get("config") or {}).get("campaign") or {}).get("prediction", {}).get("evidence_drags")
+                or [])
+
+
 def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
-    runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out)
+    runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out, _evidence_drags(manifest))
     if not runs and not cals:
         return []
     lines = ["## Evidence: how far each run is from what RFT assumes", "",
@@ -152,7 +161,7 @@ def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
 def html_section(out: Path, manifest: dict, rows) -> str:
     import html as _html
     esc = _html.escape
-    runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out)
+    runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out, _evidence_drags(manifest))
     if not runs and not cals:
         return ""
     head = "".join(f"<th>{esc(c)}</th>" for c in RUN_TABLE)

@@ -25,6 +25,8 @@ def build_manifest(campaign, runs, out: Path, source, law, outcomes) -> dict:
     config = campaign.campaign_resolved()
     prediction = config["campaign"]["prediction"]
     prediction["contrast"] = [recorded_law(c, out) for c in prediction["contrast"]]
+    # a drag summary beside the campaign is recorded and read back by the same rule as a law file
+    prediction["evidence_drags"] = [recorded_law(d, out) for d in prediction.get("evidence_drags", ())]
     return {"format": "sandswim-campaign", "format_version": 1, "name": campaign.campaign.name,
             "source": None if source is None else str(source), "config": config,
             "law": law, "runs": rows}
@@ -90,6 +92,8 @@ def read_manifest(out) -> dict:
     prediction = manifest["config"]["campaign"]["prediction"]
     if "contrast" in prediction:
         prediction["contrast"] = [_resolved_law(c, out) for c in prediction["contrast"]]
+    if "evidence_drags" in prediction:
+        prediction["evidence_drags"] = [_resolved_law(d, out) for d in prediction["evidence_drags"]]
     return manifest
 
 
