@@ -461,6 +461,14 @@ def read_config_data(path: str | Path | None = None, overrides: dict | None = No
     return merge(data, overrides or {}), source
 
 
+def _config_relative(value: str, source_dir: Path | None) -> Path:
+    """A path a config names: relative ones from the config file's folder where that exists, else as given."""
+    path = Path(value).expanduser()
+    if not path.is_absolute() and source_dir is not None and (source_dir / path).exists():
+        path = source_dir / path
+    return path
+
+
 def resolve_law(value, source_dir: Path | None, key: str, extra_names: tuple = ()) -> tuple[Any, str | None]:
     """(the law as a config stores it, a problem or None): a preset name (or one of ``extra_names``) as it is, a
     law file (relative paths from the config file's folder, else the working directory) as its absolute path,
@@ -471,9 +479,7 @@ def resolve_law(value, source_dir: Path | None, key: str, extra_names: tuple = (
         return value, None  # the schema reports the type
     if value in PRESET_NAMES or value in extra_names:
         return value, None
-    path = Path(value).expanduser()
-    if not path.is_absolute() and source_dir is not None and (source_dir / path).exists():
-        path = source_dir / path
+    path = _config_relative(value, source_dir)
     if not path.is_file():
         names = ", ".join((*extra_names, *PRESET_NAMES))
         where = f" (looked beside the config in {source_dir} and in the working directory)" if source_dir else ""
@@ -655,9 +661,7 @@ def _check_evidence_drags(files, source_dir: Path | None) -> tuple[tuple[str, ..
     the working directory) and their problems: each an existing drag_summary.json that reads as a JSON object."""
     out, problems = [], []
     for i, value in enumerate(files):
-        path = Path(value).expanduser()
-        if not path.is_absolute() and source_dir is not None and (source_dir / path).exists():
-            path = source_dir / path
+        path = _config_relative(value, source_dir)
         key = f"campaign.prediction.evidence_drags.{i}"
         if path.name != "drag_summary.json" or not path.is_file():
             problems.append(f"{key}: {value!r} is not an existing drag_summary.json (a `sandswim drag` output; "
