@@ -54,6 +54,9 @@ class FakeEngine:
         self.blow_up_at = blow_up_at
         self.steps_called = []
 
+    def fixed_point_fault(self):
+        return None                            # the fake sums in floating point, as Engine does by default
+
     def step(self, state, n_steps=1):
         self.steps_called.append(n_steps)
         g = np.asarray(self.model.gravity)
