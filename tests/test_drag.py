@@ -285,6 +285,10 @@ def test_wake_analysis_ratios_and_files(tmp_path):
         assert h5["wake/F_par"].attrs["units"].startswith("N") and h5["wake/ratio_F_par"].attrs["units"][0] == "1"
         assert "opposing" in h5["wake"].attrs["conventions"]
     assert (tmp_path / "on" / "drag_wake.png").stat().st_size > 0
+    # the summary names its files relative to its own folder (the same in any checkout), and they are there
+    written = json.loads((tmp_path / "on" / "drag_summary.json").read_text())["files"]
+    assert written["wake_figure"] == "drag_wake.png" and written["h5"] == "drag.h5"
+    assert all((tmp_path / "on" / f).is_file() for f in on["files"].values())
     assert "wake" not in read_drag(tmp_path / "off" / "drag.h5") and not (tmp_path / "off" / "drag_wake.png").exists()
     # the first pass's analysis does not see the return pass
     strip = {k: v for k, v in on.items() if k not in ("wake", "files")}

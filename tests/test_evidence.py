@@ -117,3 +117,10 @@ def test_evidence_drags_are_checked_when_the_config_loads_and_recorded_beside_th
     stored = json.loads((out / "campaign.json").read_text())["config"]["campaign"]["prediction"]["evidence_drags"]
     assert stored == ["../../drag_wake/drag_summary.json"]
     assert read_manifest(out)["config"]["campaign"]["prediction"]["evidence_drags"] == [str(drag.resolve())]
+    # the report prints the config as the manifest records it: no path of this checkout
+    from validation.analysis.report import _markdown
+    from validation.campaign.manifest import recorded_config
+    manifest = read_manifest(out)
+    assert recorded_config(manifest["config"], out) == json.loads((out / "campaign.json").read_text())["config"]
+    block = _markdown(manifest, [], [], out).split("## Campaign config")[1]
+    assert "../../drag_wake/drag_summary.json" in block and str(tmp_path) not in block

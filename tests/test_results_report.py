@@ -163,7 +163,7 @@ def test_a_campaign_without_study_groups_has_no_convergence_section(tmp_path):
 
 
 def test_a_calibrated_campaign_regenerates_after_a_move(tmp_path):
-    # the manifest records the calibration's law relative to the campaign folder (runner: recorded_law)
+    # the manifest records the calibration's law relative to the campaign folder (runner: recorded_path)
     text = PLAIN.replace('law = "rft"', 'law = "calibrate"').replace('name = "results_plain"',
                                                                    'name = "results_cal"')
     cfg = tmp_path / "cal.toml"

@@ -409,8 +409,8 @@ def _contrast_of(manifest: dict) -> tuple:
 
 
 def _source_for_files(source: str, out: Path) -> str:
-    from ..campaign.manifest import recorded_law
-    return recorded_law(source, out)
+    from ..campaign.manifest import recorded_path
+    return recorded_path(source, out)
 
 
 def _contrast_rows(entry: dict, cfg: dict, versus: dict, out: Path) -> list[dict]:

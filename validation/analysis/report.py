@@ -100,6 +100,7 @@ def _read_contrast(out: Path) -> list[dict]:
 
 
 def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str:
+    from ..campaign.manifest import recorded_config
     cfg = manifest["config"]
     lines = [f"# Campaign `{manifest['name']}`", "",
              f"Config: `{manifest.get('source')}`. Comparison law: `{manifest['law']}`. "
@@ -140,11 +141,12 @@ def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) ->
     if failed:
         lines += ["## Failed runs", ""] + [f"- run {r['index']} ({r['label']}, {r['digest']}): {r['error']}"
                                            for r in failed] + [""]
-    lines += ["## Campaign config", "", "```json", json.dumps(cfg, indent=2), "```", ""]
+    lines += ["## Campaign config", "", "```json", json.dumps(recorded_config(cfg, out), indent=2), "```", ""]
     return "\n".join(lines)
 
 
 def _html(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str:
+    from ..campaign.manifest import recorded_config
     esc = html.escape
     head = "".join(f"<th>{esc(c)}</th>" for c in TABLE_COLUMNS)
     body = "".join("<tr>" + "".join(f"<td>{esc(_fmt(str(r.get(c, ''))))}</td>" for c in TABLE_COLUMNS) + "</tr>"
@@ -169,7 +171,7 @@ def _html(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str
             f"<h1>Campaign {esc(manifest['name'])}</h1><p>Comparison law: {esc(str(manifest['law']))}. Units: BL and "
             f"rad per cycle in each run's rft.frame.</p><table border='1'><tr>{head}</tr>{body}</table>"
             f"<p><a href='comparison/summary.csv'>summary.csv</a>, <a href='comparison/comparison.h5'>"
-            f"comparison.h5</a></p>{_contrast_html(_read_contrast(out))}{evidence.html_section(out, manifest, rows)}{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(manifest['config'], indent=2))}"
+            f"comparison.h5</a></p>{_contrast_html(_read_contrast(out))}{evidence.html_section(out, manifest, rows)}{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(recorded_config(manifest['config'], out), indent=2))}"
             f"</pre></body></html>")
 
 

@@ -22,11 +22,7 @@ def build_manifest(campaign, runs, out: Path, source, law, outcomes) -> dict:
                      "digest": run.digest, "dir": str(Path("runs") / run.digest),
                      "status": o.get("status", "pending"), "error": o.get("error"),
                      "wall_s": o.get("wall_s")})
-    config = campaign.campaign_resolved()
-    prediction = config["campaign"]["prediction"]
-    prediction["contrast"] = [recorded_law(c, out) for c in prediction["contrast"]]
-    # a drag summary beside the campaign is recorded and read back by the same rule as a law file
-    prediction["evidence_drags"] = [recorded_law(d, out) for d in prediction.get("evidence_drags", ())]
+    config = recorded_config(campaign.campaign_resolved(), out)
     return {"format": "sandswim-campaign", "format_version": 1, "name": campaign.campaign.name,
             "source": None if source is None else str(source), "config": config,
             "law": law, "runs": rows}
@@ -41,6 +37,9 @@ REQUIRED_KEYS = ("name", "law", "runs", "config.campaign.prediction.grid", "conf
                  "config.campaign.prediction.steps", "config.campaign.prediction.curve_points",
                  "config.campaign.outputs.figures", "config.campaign.outputs.report",
                  "config.campaign.outputs.figure_format")
+#: the [campaign.prediction] lists whose files the manifest records relative to the campaign folder (law files
+#: and drag summaries beside it move or clone with it)
+PREDICTION_FILE_KEYS = ("contrast", "evidence_drags")
 RUN_KEYS = ("index", "group", "label", "digest", "dir", "status")
 FINISHED = ("finished", "skipped")
 
@@ -88,16 +87,27 @@ def read_manifest(out) -> dict:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: unreadable ({err})") from None
     manifest = check_manifest(manifest, path)
-    manifest["law"] = _resolved_law(manifest["law"], out)
+    manifest["law"] = resolved_path(manifest["law"], out)
     prediction = manifest["config"]["campaign"]["prediction"]
-    if "contrast" in prediction:
-        prediction["contrast"] = [_resolved_law(c, out) for c in prediction["contrast"]]
-    if "evidence_drags" in prediction:
-        prediction["evidence_drags"] = [_resolved_law(d, out) for d in prediction["evidence_drags"]]
+    for key in PREDICTION_FILE_KEYS:
+        if key in prediction:
+            prediction[key] = [resolved_path(p, out) for p in prediction[key]]
     return manifest
 
 
-def recorded_law(law: str, out) -> str:
+def recorded_config(config: dict, out) -> dict:
+    """A copy of a resolved campaign config with the files its prediction names (contrast laws, evidence drags) as
+    ``recorded_path`` records them: what the manifest stores and the report prints, free of this checkout's
+    absolute paths."""
+    config = json.loads(json.dumps(config))
+    prediction = config["campaign"]["prediction"]
+    for key in PREDICTION_FILE_KEYS:
+        if key in prediction:
+            prediction[key] = [recorded_path(p, out) for p in prediction[key]]
+    return config
+
+
+def recorded_path(law: str, out) -> str:
     """The law as the manifest records it: a law file relative to the campaign folder (the calibration's
     calibration/<digest>/drag_law.json inside it, or e.g. ../drag_paper_link/drag_law_v2.json beside it), so that
     the folder and its laws moved or cloned together (a repository checkout) still find each other; anything
@@ -107,8 +117,9 @@ def recorded_law(law: str, out) -> str:
     return os.path.relpath(Path(law).resolve(), Path(out).resolve())
 
 
-def _resolved_law(law, out):
-    """A manifest's recorded law (``recorded_law``) as a path to read: relative law files against the folder."""
+def resolved_path(law, out):
+    """A manifest's recorded law or drag summary (``recorded_path``) as a path to read: relative files against the
+    folder."""
     if isinstance(law, str) and law.endswith(".json") and not Path(law).is_absolute():
         return str((Path(out) / law).resolve())
     return law

@@ -62,7 +62,7 @@ from pathlib import Path
 from dem.io import atomic_write_text
 
 from ..config import CampaignConfig, CampaignRun, SwimConfig
-from .manifest import FINISHED, MANIFEST_NAME, build_manifest, read_manifest, recorded_law, write_manifest
+from .manifest import FINISHED, MANIFEST_NAME, build_manifest, read_manifest, recorded_path, write_manifest
 
 RUN_FUNCTION = "validation.runs.swim:run_swim"
 CALIBRATION_FUNCTION = "validation.runs.drag:run_drag"
@@ -672,7 +672,7 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
             fut = pool.submit(execute_calibration, base.resolved(), str(cal_dir), calibration_function, cache)
             futures = {fut: None}
             law = fut.result()["law_path"]
-        write_manifest(out, build_manifest(campaign, runs, out, source, recorded_law(law, out), outcomes))
+        write_manifest(out, build_manifest(campaign, runs, out, source, recorded_path(law, out), outcomes))
         display.note(f"{workers} at once")
         futures = {pool.submit(execute_run, r.config.resolved(), str(run_dir(out, r)), run_function, cache): r
                    for r in runs}
@@ -683,7 +683,7 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
             except Exception as err:  # noqa: BLE001 - e.g. a worker process that died
                 result = {"status": "failed", "error": f"{type(err).__name__}: {err}", "wall_s": None}
             outcomes[run.index] = result
-            write_manifest(out, build_manifest(campaign, runs, out, source, recorded_law(law, out), outcomes))
+            write_manifest(out, build_manifest(campaign, runs, out, source, recorded_path(law, out), outcomes))
             wall = result.get("wall_s")
             display.done(f"run {run.index} [{run.label()}] {run.digest}: {result['status']}"
                          + (f" in {wall:.0f} s" if wall else "") + (f" - {result['error']}" if result.get("error")
@@ -699,7 +699,7 @@ def run_campaign(campaign: CampaignConfig, out_dir=None, workers: int | None = N
                 if r.index not in outcomes:
                     outcomes[r.index] = {"status": "interrupted", "error": None, "wall_s": None}
             try:
-                write_manifest(out, build_manifest(campaign, runs, out, source, recorded_law(law, out), outcomes))
+                write_manifest(out, build_manifest(campaign, runs, out, source, recorded_path(law, out), outcomes))
             except OSError:
                 pass
         raise
@@ -741,7 +741,7 @@ def refresh_manifest(campaign: CampaignConfig, out_dir, source=None) -> dict:
             outcomes[run.index] = {"status": "finished", "error": None, "wall_s": before.get("wall_s")}
         elif before and before.get("status") not in FINISHED:
             outcomes[run.index] = {k: before.get(k) for k in ("status", "error", "wall_s")}
-    manifest = build_manifest(campaign, runs, out, source, recorded_law(law, out), outcomes)
+    manifest = build_manifest(campaign, runs, out, source, recorded_path(law, out), outcomes)
     write_manifest(out, manifest)
     return manifest
 

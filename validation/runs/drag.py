@@ -100,6 +100,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -817,12 +818,12 @@ def _write_outputs(cfg, out: Path, res: dict) -> dict:
 
     # ---- summary
     summary = _summary(cfg, res, provenance)
-    summary["files"] = {"h5": str(h5_path), **{k: str(v) for k, v in law_paths.items()}}
-    png = drag_law_figure(read_drag(h5_path), out)
-    summary["files"]["figure"] = str(png)
+    # the files beside the summary, relative to its folder, so that the folder reads the same in any checkout
+    files = {"h5": h5_path, **law_paths, "figure": drag_law_figure(read_drag(h5_path), out)}
     if "wake" in res:
-        summary["files"]["wake_figure"] = str(wake_figure(res, out))
-    summary["files"]["summary"] = str(_write_json(out / "drag_summary.json", summary))
+        files["wake_figure"] = wake_figure(res, out)
+    summary["files"] = {k: os.path.relpath(v, out) for k, v in files.items()}
+    summary["files"]["summary"] = os.path.relpath(_write_json(out / "drag_summary.json", summary), out)
     return summary
 
 
