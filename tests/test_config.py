@@ -211,3 +211,20 @@ def test_robot_start_x_moves_the_start_and_is_in_the_digest_only_when_set():
     with pytest.raises(ConfigError) as info:
         load_config(study, parse_overrides(["bed.length=0.76", "robot.start_x=0.16"]))
     assert any("robot.start_x" in p and "0.1595" in p for p in info.value.problems), info.value.problems
+
+
+def test_contact_sums_selects_the_engine_mode_and_is_in_the_digests_only_when_fixed_point(taichi_runtime):
+    """run.contact_sums: "gather" (default) keeps every committed run's digest (the pinned study digest of
+    test_robot_start_x_... and the drag digests of test_drag hold it too); "fixed_point" is another trajectory
+    (a different summation), so both digests change; the engine a run makes sums that way."""
+    from validation.runs.medium import dem_model, make_engine
+    base = load_config()
+    gather = load_config(overrides=parse_overrides(["run.contact_sums='gather'"]))
+    fixed = load_config(overrides=parse_overrides(["run.contact_sums='fixed_point'"]))
+    assert base.run.contact_sums == "gather" and "contact_sums" in base.resolved()["run"]
+    assert gather.digest() == base.digest() and gather.drag_digest() == base.drag_digest()
+    assert fixed.digest() != base.digest() and fixed.drag_digest() != base.drag_digest()
+    assert SwimConfig.model_validate(fixed.resolved()).digest() == fixed.digest()
+    assert any("run.contact_sums" in p for p in problems_of(["run.contact_sums='atomic'"]))
+    model = dem_model(base, 3)
+    assert make_engine(fixed, model).fixed_point_sums and not make_engine(base, model).fixed_point_sums

@@ -22,7 +22,9 @@ this schema; it is defined once, here.
 [run]        dt [s] (0: from the Hertz contact time), threads, arch (cpu, cuda, vulkan; not metal: no f64),
              output_every, checkpoint_every [steps], resettle_time [s] (settling after burial), snapshot_frames
              (frames of the bed-slice snapshots a swim writes to snapshots.h5 for its animation; 0: none),
-             keep_awake (true: one idle-priority busy loop per core while the run lasts; faster on a VM)
+             keep_awake (true: one idle-priority busy loop per core while the run lasts; faster on a VM),
+             contact_sums ("gather" default, or "fixed_point": each pair once, summed as 64-bit integers; faster,
+             as deterministic, not bitwise the gather's)
 [rft]        law (preset or law file), frame (middle, average, optimal)
 [campaign]   (``sandswim campaign`` only; ``sandswim swim`` validates and ignores it) name, law, sweeps, groups,
              workers, [campaign.prediction], [campaign.outputs], [campaign.convergence]: see
@@ -153,6 +155,12 @@ class RunConfig(_Section):
     keep_awake: bool = Field(False, strict=True, description="one idle-priority busy loop per core while the run "
                              "lasts (dem.runtime.keep_cores_awake): faster on VMs whose idle vCPUs halt; the "
                              "same bits; not in any digest")
+    contact_sums: Literal["gather", "fixed_point"] = Field(
+        "gather", description="how each particle's contact forces are summed (dem.step): 'gather' (each pair's "
+        "result added in the particle's list order, f64) or 'fixed_point' (each pair evaluated once, its force "
+        "and torque added as 64-bit fixed-point integers: order-free, so as deterministic, and faster; the sums "
+        "differ from the gather's by at most 2^-36 of the lightest sphere's weight a contact). In the run and "
+        "drag digests only when 'fixed_point'; beds are settled with 'gather' either way")
 
     @model_validator(mode="after")
     def _arch(self):
@@ -322,9 +330,10 @@ class SwimConfig(_Section):
         (the comparison's law and frame: computed by ``validation.analysis.compare``, not by the run), [drag],
         run.threads (results are bitwise the same for any thread count), run.checkpoint_every (a resumed run
         equals an unbroken one), run.snapshot_frames (an observer that only reads) and run.keep_awake (scheduling
-        only). run.output_every is in: it changes the stored record. robot.start_x is in only when not 0: at 0
-        the digest is that of a config before the key existed."""
-        resolved = self.resolved()
+        only). run.output_every is in: it changes the stored record. robot.start_x is in only when not 0 and
+        run.contact_sums only when not "gather": at those defaults the digest is that of a config before the key
+        existed."""
+        resolved = _without_new_defaults(self.resolved())
         if self.robot.start_x == 0:
             del resolved["robot"]["start_x"]
         return _digest(resolved, NOT_IN_RUN_DIGEST)
@@ -334,8 +343,9 @@ class SwimConfig(_Section):
         i.e. the bed, particles, contact laws, robot link geometry, burial and friction, the [drag] table,
         run.dt, run.resettle_time, run.arch and the engine version; not [gait], [rft], the robot's mass,
         vertical freedom (the dragged link is kinematic) or start (the drag places its own link), run.threads / output_every / checkpoint_every.
-        drag.return_pass is in only when true: off, the digest is that of a config before the key existed."""
-        resolved = self.resolved()
+        drag.return_pass is in only when true and run.contact_sums only when not "gather": at those defaults the
+        digest is that of a config before the keys existed."""
+        resolved = _without_new_defaults(self.resolved())
         if not self.drag.return_pass:
             del resolved["drag"]["return_pass"]
         return _digest(resolved, NOT_IN_DRAG_DIGEST)
@@ -347,6 +357,14 @@ NOT_IN_RUN_DIGEST = {"rft": None, "drag": None,
 #: config keys the drag digest leaves out
 NOT_IN_DRAG_DIGEST = {"gait": None, "rft": None, "robot": ("total_mass", "vertical", "start_x"),
                       "run": ("threads", "output_every", "checkpoint_every", "snapshot_frames", "keep_awake")}
+
+
+def _without_new_defaults(resolved: dict) -> dict:
+    """``resolved`` without the keys added after runs were committed, where they hold the behaviour of before
+    (run.contact_sums = "gather"), so that those runs' digests stay valid."""
+    if resolved["run"].get("contact_sums") == "gather":
+        del resolved["run"]["contact_sums"]
+    return resolved
 
 
 def _digest(resolved: dict, leave_out: dict) -> str:

@@ -109,6 +109,16 @@ class BuriedSetup:
     bed_info: dict
 
 
+def make_engine(cfg, model):
+    """The engine a run of ``cfg`` steps with (burial, resettling, swim or drag; not the bed's settling):
+    ``dem.step.Engine(model)`` summing contacts as run.contact_sums says."""
+    from dem.step import Engine
+
+    engine = Engine(model)
+    engine.fixed_point_sums = cfg.run.contact_sums == "fixed_point"
+    return engine
+
+
 def bury(cfg, bed, centres, rotations, half_extents, model=None) -> BuriedSetup:
     """The settled ``bed`` with the boxes placed, overlapping particles removed, resettled for run.resettle_time.
 
@@ -117,7 +127,6 @@ def bury(cfg, bed, centres, rotations, half_extents, model=None) -> BuriedSetup:
     ``dem.runtime.init`` first.
     """
     from dem.state import ParticleArrays, State
-    from dem.step import Engine
 
     particles = {k: bed.particles[k] for k in ("position", "velocity", "angular_velocity", "radius", "mass")}
     kept, removed = remove_overlapping(particles, centres, rotations, half_extents)
@@ -128,7 +137,7 @@ def bury(cfg, bed, centres, rotations, half_extents, model=None) -> BuriedSetup:
     n_bodies = len(half_extents)
     model = dem_model(cfg, n_bodies) if model is None else model
     state = State.from_particles(arrays, body_half_extents=np.asarray(half_extents))
-    engine = Engine(model)
+    engine = make_engine(cfg, model)
     engine.set_bodies(state, np.asarray(centres), np.asarray(rotations))
     dt = engine.prepare(state)
     n_resettle = int(round(cfg.run.resettle_time / dt))

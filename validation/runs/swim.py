@@ -46,7 +46,7 @@ from swimmer import se2
 from swimmer.robot import Drive, Robot, RobotState, planar_wrench
 
 from .faces import FACE_LINK_UNITS, FACE_NAMES, FACE_RULE, FACE_UNITS, face_force_reader, on_link_axes
-from .medium import bury, dem_model, ensure_runtime, settled_bed
+from .medium import bury, dem_model, ensure_runtime, make_engine, settled_bed
 
 RECORD_FIELDS = ("step", "time", "pose", "xi", "alpha", "alpha_dot", "link_force", "link_torque", "wrench",
                  "height")
@@ -314,7 +314,6 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
     from dem.checkpoint import read_checkpoint
     from dem.simulation import Simulation
     from dem.state import State
-    from dem.step import Engine
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -337,7 +336,7 @@ def run_swim(cfg, out_dir, cache=True, progress="auto", stop_after=None) -> dict
         if ck.extra_state.get("config_digest") != digest:
             raise ValueError(f"{checkpoint_path} belongs to another configuration; use another output directory")
         state = State.from_numpy(ck.state)
-        engine = Engine(model)
+        engine = make_engine(cfg, model)
         coupling = RobotCoupling(make_robot(cfg, schedule), RobotState(), schedule, cfg.run.output_every, engine)
         coupling.restore(ck.extra_state)
         setup_info = ck.extra_state["setup"]
