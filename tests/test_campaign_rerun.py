@@ -2,7 +2,6 @@
 section 3), with fake runs whose recorded motion is nonlinear RFT's own (tests/campaign_fakes.kinematic_run)."""
 
 import json
-import time
 from pathlib import Path
 
 import h5py
@@ -60,12 +59,11 @@ sweeps = { "gait.amplitude" = [0.6, 1.0] }
     stamps = [(d / "swim.h5").stat().st_mtime_ns for d in dirs]
     before = rows_of(first)
 
-    # [rft].frame changed: no DEM run again, and the comparison is in the new frame for DEM and RFT alike
-    t0 = time.perf_counter()
+    # [rft].frame changed: no DEM run again (the fake counts its executions; swim.h5 untouched), and the comparison
+    # is in the new frame for DEM and RFT alike
     moved = load_campaign(path, parse_overrides(["rft.frame='average'"]))
     assert [r.digest for r in moved.runs()] == [r.digest for r in load_campaign(path).runs()]
     second = run_campaign(moved, out, run_function=counting_run, progress=False)
-    elapsed = time.perf_counter() - t0
     assert [r["status"] for r in second["runs"]] == ["skipped", "skipped"]
     assert [executions(d) for d in dirs] == [["middle"], ["middle"]]
     assert [(d / "swim.h5").stat().st_mtime_ns for d in dirs] == stamps
@@ -77,20 +75,16 @@ sweeps = { "gait.amplitude" = [0.6, 1.0] }
             assert float(row[f"dem_{c}"]) == pytest.approx(float(row[f"rft_{c}"]), abs=3e-4)
         assert abs(float(row["dem_y"]) - float(before[label]["dem_y"])) > 1e-3  # the frame really changed
         assert float(row["dem_theta"]) == pytest.approx(float(before[label]["dem_theta"]), abs=1e-12)
-    assert elapsed < 60, f"re-reporting took {elapsed:.1f} s"
 
     # [campaign].law changed: the DEM side stays, the prediction follows the new law
-    t0 = time.perf_counter()
     relawed = load_campaign(path, parse_overrides(["campaign.law='viscous'"]))
     third = run_campaign(relawed, out, run_function=counting_run, progress=False)
-    elapsed = time.perf_counter() - t0
     assert [r["status"] for r in third["runs"]] == ["skipped", "skipped"]
     assert [executions(d) for d in dirs] == [["middle"], ["middle"]]
     for label, row in rows_of(third).items():
         assert row["law"] == "viscous"
         assert row["dem_x"] == before[label]["dem_x"] and row["rft_x"] != before[label]["rft_x"]
     assert json.loads((out / "campaign.json").read_text())["law"] == "viscous"
-    assert elapsed < 60, f"re-reporting took {elapsed:.1f} s"
 
 
 def test_runs_differing_only_in_the_frame_share_one_dem_run(tmp_path):

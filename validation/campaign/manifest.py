@@ -88,10 +88,7 @@ def read_manifest(out) -> dict:
         raise ValueError(f"{path}: unreadable ({err})") from None
     manifest = check_manifest(manifest, path)
     manifest["law"] = resolved_path(manifest["law"], out)
-    prediction = manifest["config"]["campaign"]["prediction"]
-    for key in PREDICTION_FILE_KEYS:
-        if key in prediction:
-            prediction[key] = [resolved_path(p, out) for p in prediction[key]]
+    _map_prediction_files(manifest["config"], resolved_path, out)
     return manifest
 
 
@@ -99,11 +96,15 @@ def recorded_config(config: dict, out) -> dict:
     """A copy of a resolved campaign config with the files its prediction names (contrast laws, evidence drags) as
     ``recorded_path`` records them: what the manifest stores and the report prints, free of this checkout's
     absolute paths."""
-    config = json.loads(json.dumps(config))
+    return _map_prediction_files(json.loads(json.dumps(config)), recorded_path, out)
+
+
+def _map_prediction_files(config: dict, convert, out) -> dict:
+    """``config`` with each file of its PREDICTION_FILE_KEYS lists replaced by ``convert(file, out)``, in place."""
     prediction = config["campaign"]["prediction"]
     for key in PREDICTION_FILE_KEYS:
         if key in prediction:
-            prediction[key] = [recorded_path(p, out) for p in prediction[key]]
+            prediction[key] = [convert(p, out) for p in prediction[key]]
     return config
 
 
