@@ -104,7 +104,7 @@ def main():
     p.add_argument("--skip-paper", action="store_true")
     p.add_argument("--keep-awake", action="store_true", help="one idle-priority busy loop per core meanwhile")
     p.add_argument("--fixed-point", action="store_true", help="the timed swims sum contacts in 64-bit fixed point "
-                   "(Engine.fixed_point_sums, issue 9's candidate; the cached bed is settled without)")
+                   "(run.contact_sums = 'fixed_point'; the cached bed is settled without)")
     p.add_argument("--breakdown", action="store_true",
                    help="also time the coupling's parts (ms per step: engine, coupling, wrench download, pose "
                         "upload, robot dynamics)")
@@ -118,15 +118,16 @@ def main():
     if args.keep_awake:
         runtime.keep_cores_awake()
     out = {"threads": args.threads, "keep_awake": args.keep_awake, "fixed_point_sums": args.fixed_point}
-    small = load_config(ROOT / "configs" / "ci_small.toml", parse_overrides([f"run.threads={args.threads}"]))
-    bed, _ = settled_bed(small)
-    from dem.step import Engine
-    Engine.fixed_point_sums = args.fixed_point      # the engines made from here on (the timed swims)
+    sums = "fixed_point" if args.fixed_point else "gather"    # run.contact_sums of the timed swims
+    small = load_config(ROOT / "configs" / "ci_small.toml",
+                        parse_overrides([f"run.threads={args.threads}", f"run.contact_sums='{sums}'"]))
+    bed, _ = settled_bed(small)                         # settled with the gather either way (the same bed key)
     out["small"] = time_swim(small, bed, args.steps, args.warmup, args.breakdown)
     if not args.skip_paper:
         paper = load_config(None, parse_overrides(["run.resettle_time=0.0"]))
         particles, bed_dims, surface = lattice_bed(paper, args.paper_particles)
-        paper = load_config(None, {"bed": dict(bed_dims, polydispersity=0.0), "run": {"resettle_time": 0.0}})
+        paper = load_config(None, {"bed": dict(bed_dims, polydispersity=0.0),
+                                   "run": {"resettle_time": 0.0, "contact_sums": sums}})
         lattice = SimpleNamespace(particles=particles, info={"surface_height": surface})
         out["paper_lattice"] = time_swim(paper, lattice, max(20, args.steps // 10), args.warmup)
     print(json.dumps(out))
