@@ -60,8 +60,11 @@ def test_swim_outputs_are_complete_and_documented(circle_runs, tmp_path_factory)
 # tests/test_campaign.py::test_ci_small_campaign_end_to_end (the ci_small campaign's figure-eight group).
 
 
-def test_resumed_swim_equals_unbroken(runtime, bed_cache, tmp_path):
-    fast = ("gait.frequency=8.0", "gait.ramp_cycles=0.1", "run.checkpoint_every=1000", "run.output_every=25")
+@pytest.mark.parametrize("sums", ["gather", "fixed_point"])
+def test_resumed_swim_equals_unbroken(runtime, bed_cache, tmp_path, sums):
+    """Bitwise, for both run.contact_sums (the burial's engine and the resumed one sum the same way)."""
+    fast = ("gait.frequency=8.0", "gait.ramp_cycles=0.1", "run.checkpoint_every=1000", "run.output_every=25",
+            f"run.contact_sums='{sums}'")
     whole = swim(runtime, bed_cache, tmp_path / "whole", *fast)
     first = swim(runtime, bed_cache, tmp_path / "split", *fast, stop_after=1500)
     assert not first["finished"] and (tmp_path / "split" / "checkpoint.h5").exists()
@@ -73,6 +76,10 @@ def test_resumed_swim_equals_unbroken(runtime, bed_cache, tmp_path):
     assert not (tmp_path / "split" / "checkpoint.h5").exists()
     again = swim(runtime, bed_cache, tmp_path / "whole", *fast)  # finished: skipped, same result
     assert again == json.loads((tmp_path / "whole" / "summary.json").read_text())
+    if sums == "fixed_point":  # the mode reached the engine: another summation, so other bits than the gather's
+        gather = swim(runtime, bed_cache, tmp_path / "gather", *fast[:-1])
+        assert gather["config_digest"] != whole["config_digest"] and gather["per_cycle"] != whole["per_cycle"]
+        assert gather["per_cycle"][0][0] == pytest.approx(whole["per_cycle"][0][0], rel=0.05, abs=1e-3)
 
 
 def test_swim_refuses_bad_input_before_building_the_bed(tmp_path):
