@@ -23,8 +23,8 @@ this schema; it is defined once, here.
              output_every, checkpoint_every [steps], resettle_time [s] (settling after burial), snapshot_frames
              (frames of the bed-slice snapshots a swim writes to snapshots.h5 for its animation; 0: none),
              keep_awake (true: one idle-priority busy loop per core while the run lasts; faster on a VM),
-             contact_sums ("gather" default, or "fixed_point": each pair once, summed as 64-bit integers; faster,
-             as deterministic, not bitwise the gather's)
+             contact_sums ("gather" default, or "fixed_point": each pair once, summed as 64-bit integers; as
+             deterministic, faster on large beds and slower on small ones, not bitwise the gather's)
 [rft]        law (preset or law file), frame (middle, average, optimal)
 [campaign]   (``sandswim campaign`` only; ``sandswim swim`` validates and ignores it) name, law, sweeps, groups,
              workers, [campaign.prediction], [campaign.outputs], [campaign.convergence]: see
@@ -158,8 +158,8 @@ class RunConfig(_Section):
     contact_sums: Literal["gather", "fixed_point"] = Field(
         "gather", description="how each particle's contact forces are summed (dem.step): 'gather' (each pair's "
         "result added in the particle's list order, f64) or 'fixed_point' (each pair evaluated once, its force "
-        "and torque added as 64-bit fixed-point integers: order-free, so as deterministic, and faster; the sums "
-        "differ from the gather's by at most 2^-36 of the lightest sphere's weight a contact). In the run and "
+        "and torque added as 64-bit fixed-point integers: order-free, so as deterministic; faster on large beds, "
+        "slower on small ones; each contact rounded to 2^-36 of the lightest sphere's weight). In the run and "
         "drag digests only when 'fixed_point'; beds are settled with 'gather' either way")
 
     @model_validator(mode="after")
