@@ -77,7 +77,6 @@ from typing import Any, Callable, Iterator, Mapping
 
 import h5py
 import numpy as np
-from scipy.spatial import cKDTree
 
 from dem import diagnostics
 from dem.io import atomic_path, canonical_json, ensure_writable_dir, stable_hash, to_plain
@@ -220,6 +219,8 @@ def fill_box(lower, upper, spec: BedSpec, *, max_rounds: int = 10_000) -> tuple[
     candidates were not enough (RSA's acceptance falls as it nears jamming). Raises ValueError
     when the box is too narrow for one sphere or too low for the column.
     """
+    from scipy.spatial import cKDTree  # here, not at import: scipy.spatial is 0.9 s of every CLI start
+
     lower = np.asarray(lower, dtype=np.float64)
     upper = np.asarray(upper, dtype=np.float64)
     n = spec.n_particles
@@ -335,6 +336,8 @@ def packing_fraction(positions, radii, lower, upper, *, wall_margin: float | Non
             f"bed too small to measure a packing fraction: measurement box {region_lo.tolist()} - "
             f"{region_hi.tolist()} m is empty (surface at {surface:.4g} m, margins "
             f"{wall_margin:.3g} m from walls, {surface_margin:.3g} m below the surface)")
+    from scipy.spatial import cKDTree
+
     axes = [np.arange(a + spacing / 2, b, spacing) for a, b in zip(region_lo, region_hi)]
     tree = cKDTree(positions)
     r_max = float(radii.max())

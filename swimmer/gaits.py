@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 TWO_PI = 2.0 * np.pi
 JOINT_LIMIT = np.pi
@@ -179,6 +178,8 @@ class Sampled(Gait):
             raise ValueError("sampled gait: need at least 4 samples of (alpha1, alpha2)")
         if not np.all(np.isfinite(s)):
             raise ValueError("sampled gait: samples must be finite")
+        from scipy.interpolate import CubicSpline  # here: scipy.interpolate is 1.2 s of every CLI start
+
         closed = np.vstack([s, s[:1]])
         tau = np.linspace(0.0, TWO_PI, len(closed))
         object.__setattr__(self, "_spline", CubicSpline(tau, closed, bc_type="periodic", axis=0))

@@ -3,7 +3,6 @@ reports (with fake runs in spawned processes), and one end-to-end ci_small campa
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -332,15 +331,17 @@ def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):
 # asserts the signs RFT predicts and a +-25 % band around these recorded DEM values (the DEM/RFT ratios are
 # reported in summary.csv, not tuned to; a deterministic change of summation order moves them by a few per cent).
 # 5.7 min for the two runs with the bed settled fresh, on the busy machine. It runs in CI and reuses the shared
-# bed cache (content-keyed), which the README's main job has already filled with this bed.
+# bed cache (content-keyed), which the README's main job has already filled with this bed. That a run computed
+# again from scratch is bitwise the same is tests/test_campaign_engine.py's (dask vs local executor, tiny bed);
+# it is not repeated here, where it cost a third ci_small run (6.5 min in CI).
 RECORDED = {"circle": {"dem_x": 0.0625}, "figure8": {"dem_theta": -0.4015}}
 BAND = 0.25
 
 
-def test_ci_small_campaign_end_to_end(tmp_path):
+def test_ci_small_campaign_end_to_end(ci_small_campaign_folder):
     t0 = time.perf_counter()
     c = load_campaign(CI_SMALL)
-    out = tmp_path / "ci_small"
+    out = ci_small_campaign_folder
     cache = True  # the shared bed cache ($SANDSWIM_CACHE or ~/.cache/sandswim)
     first = run_campaign(c, out, cache=cache, progress=False, source=str(CI_SMALL))
     print(f"\nci_small campaign: {time.perf_counter() - t0:.0f} s for {len(c.runs())} runs")
@@ -360,19 +361,6 @@ def test_ci_small_campaign_end_to_end(tmp_path):
     again = run_campaign(c, out, cache=cache, progress=False, source=str(CI_SMALL))
     assert [r["status"] for r in again["runs"]] == ["skipped", "skipped"]
     assert read_summary_csv(again["csv"]) == read_summary_csv(first["csv"])
-
-    # a finished run computed again from scratch is bitwise the same
-    f8_dir = run_dir(out, c.runs()[1])
-    old = json.loads((f8_dir / "summary.json").read_text())
-    shutil.move(f8_dir / "summary.json", tmp_path / "old_summary.json")
-    shutil.move(f8_dir / "swim.h5", tmp_path / "old_swim.h5")
-    third = run_campaign(c, out, cache=cache, progress=False, source=str(CI_SMALL))
-    assert [r["status"] for r in third["runs"]] == ["skipped", "finished"]
-    new = json.loads((f8_dir / "summary.json").read_text())
-    assert new["per_cycle"] == old["per_cycle"]
-    with h5py.File(tmp_path / "old_swim.h5") as a, h5py.File(f8_dir / "swim.h5") as b:
-        assert np.array_equal(a["record/pose"][()], b["record/pose"][()])
-    print(f"ci_small campaign with the rerun: {time.perf_counter() - t0:.0f} s")
 
 
 def test_swept_law_files_are_resolved_beside_the_config(tmp_path, monkeypatch):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tiny_swim import CI_SMALL, TINY
-from validation.analysis.compare import read_summary_csv
+from validation.analysis.compare import CSV_ROUNDING, read_summary_csv
 from validation.campaign import run_campaign, run_dir
 from validation.config import load_campaign, parse_overrides
 
@@ -39,7 +39,8 @@ def test_the_dask_executor_runs_the_real_engine_like_the_local_one(tmp_path):
     with h5py.File(a / "swim.h5") as x, h5py.File(b / "swim.h5") as y:
         assert np.array_equal(x["record/pose"][()], y["record/pose"][()])
     rows = read_summary_csv(on_dask["csv"])
-    assert rows[0]["status"] == "finished" and float(rows[0]["dem_x"]) == pytest.approx(sa["per_cycle"][0][0])
+    assert rows[0]["status"] == "finished"  # the CSV holds 6 significant digits, not the run's bits
+    assert float(rows[0]["dem_x"]) == pytest.approx(sa["per_cycle"][0][0], rel=CSV_ROUNDING, abs=0)
     report = Path(on_dask["report"]).read_text()  # the swim's animation and path plot are in the report
     key = c.runs()[0].digest
     for name in ("slice.gif", "path.png"):

@@ -32,10 +32,17 @@ def swim(runtime, bed_cache, out, *overrides, stop_after=None):
 
 
 @pytest.fixture(scope="module")
-def circle_runs(runtime, bed_cache, tmp_path_factory):
-    base = tmp_path_factory.mktemp("swim")
-    return {d: swim(runtime, bed_cache, base / d, f"gait.direction='{d}'", "gait.ramp_cycles=0.1")
+def circle_runs(runtime, bed_cache, tmp_path_factory, ci_small_campaign_folder):
+    """Both circles, one cycle after a 0.1-cycle ramp. The clockwise one is configs/ci_small.toml's campaign's
+    circle run, in the campaign's folder (tests/conftest.py): computed once per session."""
+    from validation.campaign import run_dir
+    from validation.config import load_campaign
+    campaign_circle = next(r for r in load_campaign(CI_SMALL).runs() if r.group == "circle")
+    folders = {"cw": run_dir(ci_small_campaign_folder, campaign_circle), "ccw": tmp_path_factory.mktemp("swim")}
+    runs = {d: swim(runtime, bed_cache, folders[d], f"gait.direction='{d}'", "gait.ramp_cycles=0.1")
             for d in ("cw", "ccw")}
+    assert runs["cw"]["config_digest"] == campaign_circle.digest
+    return runs
 
 
 def test_clockwise_circle_swims_forward_and_counter_clockwise_backward(circle_runs):
@@ -60,24 +67,31 @@ def test_swim_outputs_are_complete_and_documented(circle_runs, tmp_path_factory)
 # tests/test_campaign.py::test_ci_small_campaign_end_to_end (the ci_small campaign's figure-eight group).
 
 
+@pytest.fixture(scope="module")
+def unbroken_swims(tmp_path_factory):
+    """The unbroken swims of test_resumed_swim_equals_unbroken, by contact_sums: the fixed-point case compares
+    itself with the gather's, which is then computed once."""
+    return tmp_path_factory.mktemp("unbroken")
+
+
 @pytest.mark.parametrize("sums", ["gather", "fixed_point"])
-def test_resumed_swim_equals_unbroken(runtime, bed_cache, tmp_path, sums):
+def test_resumed_swim_equals_unbroken(runtime, bed_cache, tmp_path, unbroken_swims, sums):
     """Bitwise, for both run.contact_sums (the burial's engine and the resumed one sum the same way)."""
     fast = ("gait.frequency=8.0", "gait.ramp_cycles=0.1", "run.checkpoint_every=1000", "run.output_every=25",
             f"run.contact_sums='{sums}'")
-    whole = swim(runtime, bed_cache, tmp_path / "whole", *fast)
+    whole = swim(runtime, bed_cache, unbroken_swims / sums, *fast)
     first = swim(runtime, bed_cache, tmp_path / "split", *fast, stop_after=1500)
     assert not first["finished"] and (tmp_path / "split" / "checkpoint.h5").exists()
     split = swim(runtime, bed_cache, tmp_path / "split", *fast)
     assert split["per_cycle"] == whole["per_cycle"]  # bitwise: the same floats
-    with h5py.File(tmp_path / "whole" / "swim.h5") as a, h5py.File(tmp_path / "split" / "swim.h5") as b:
+    with h5py.File(unbroken_swims / sums / "swim.h5") as a, h5py.File(tmp_path / "split" / "swim.h5") as b:
         for name in ("pose", "xi", "link_force", "step"):
             assert np.array_equal(a["record"][name][()], b["record"][name][()])
     assert not (tmp_path / "split" / "checkpoint.h5").exists()
-    again = swim(runtime, bed_cache, tmp_path / "whole", *fast)  # finished: skipped, same result
-    assert again == json.loads((tmp_path / "whole" / "summary.json").read_text())
+    again = swim(runtime, bed_cache, unbroken_swims / sums, *fast)  # finished: skipped, same result
+    assert again == json.loads((unbroken_swims / sums / "summary.json").read_text())
     if sums == "fixed_point":  # the mode reached the engine: another summation, so other bits than the gather's
-        gather = swim(runtime, bed_cache, tmp_path / "gather", *fast[:-1])
+        gather = swim(runtime, bed_cache, unbroken_swims / "gather", *fast[:-1])  # the gather case's, if it ran
         assert gather["config_digest"] != whole["config_digest"] and gather["per_cycle"] != whole["per_cycle"]
         assert gather["per_cycle"][0][0] == pytest.approx(whole["per_cycle"][0][0], rel=0.05, abs=1e-3)
 

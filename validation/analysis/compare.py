@@ -492,12 +492,17 @@ def write_summary_csv(path: Path, rows: list[dict]) -> Path:
     return write_csv(path, rows, SUMMARY_COLUMNS)
 
 
+CSV_SIGNIFICANT_DIGITS = 6  # floats in the CSV tables; a value read back is within CSV_ROUNDING (relative) of the run's
+CSV_ROUNDING = 0.5 * 10.0 ** (1 - CSV_SIGNIFICANT_DIGITS)
+
+
 def write_csv(path: Path, rows: list[dict], columns) -> Path:
     with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=columns)
         w.writeheader()
         for row in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
+            w.writerow({k: (f"{v:.{CSV_SIGNIFICANT_DIGITS}g}" if isinstance(v, (float, np.floating)) else v)
+                        for k, v in row.items()})
     return path
 
 
