@@ -108,14 +108,14 @@ def _map_prediction_files(config: dict, convert, out) -> dict:
     return config
 
 
-def recorded_path(law: str, out) -> str:
-    """The law as the manifest records it: a law file relative to the campaign folder (the calibration's
-    calibration/<digest>/drag_law.json inside it, or e.g. ../drag_paper_link/drag_law_v2.json beside it), so that
-    the folder and its laws moved or cloned together (a repository checkout) still find each other; anything
-    else (a preset's name) as it is."""
-    if not (isinstance(law, str) and law.endswith(".json") and Path(law).is_file()):
-        return law
-    return os.path.relpath(Path(law).resolve(), Path(out).resolve())
+def recorded_path(path: str, out) -> str:
+    """A JSON file the campaign reads (a law, or a drag summary of the prediction's evidence) as the manifest
+    records it: relative to the campaign folder (the calibration's calibration/<digest>/drag_law.json inside it,
+    or e.g. ../drag_paper_link/drag_law_v2.json beside it), so that the folder and its files moved or cloned
+    together (a repository checkout) still find each other; anything else (a preset's name) as it is."""
+    if not (isinstance(path, str) and path.endswith(".json") and Path(path).is_file()):
+        return path
+    return os.path.relpath(Path(path).resolve(), Path(out).resolve())
 
 
 def resolved_path(law, out):
