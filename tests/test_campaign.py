@@ -333,14 +333,15 @@ def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):
 # 5.7 min for the two runs with the bed settled fresh, on the busy machine. It runs in CI and reuses the shared
 # bed cache (content-keyed), which the README's main job has already filled with this bed. That a run computed
 # again from scratch is bitwise the same is tests/test_campaign_engine.py's (dask vs local executor, tiny bed);
-# it is not repeated here, where it cost a third ci_small run (6.5 min in CI).
+# it is not repeated here, where it cost a third ci_small run (6.5 min in CI). The two runs go side by side on one
+# thread each (run.threads is in no digest): two 1-thread runs do 1.3-1.8x the work of one 2-thread run here.
 RECORDED = {"circle": {"dem_x": 0.0625}, "figure8": {"dem_theta": -0.4015}}
 BAND = 0.25
 
 
 def test_ci_small_campaign_end_to_end(ci_small_campaign_folder):
     t0 = time.perf_counter()
-    c = load_campaign(CI_SMALL)
+    c = load_campaign(CI_SMALL, parse_overrides(["run.threads=1", "campaign.workers=2"]))
     out = ci_small_campaign_folder
     cache = True  # the shared bed cache ($SANDSWIM_CACHE or ~/.cache/sandswim)
     first = run_campaign(c, out, cache=cache, progress=False, source=str(CI_SMALL))
