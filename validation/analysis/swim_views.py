@@ -43,8 +43,8 @@ def read_snapshots(path) -> dict:
     """snapshots.h5 as {step, time, body_pose, link_pose, slab_height, frames: [(position, speed), ...], attrs}."""
     path = Path(path)
     if not path.exists():
-        raise MissingRunFile(f"{path}: no snapshots (a run with run.snapshot_frames = 0, or made before snapshots "
-                             "existed)")
+        raise MissingRunFile(f"{path}: no snapshots here (they stay on the machine that ran the run and are never "
+                             "committed; or run.snapshot_frames = 0, or the run is older than snapshots)")
     try:
         with h5py.File(path, "r") as f:
             data = {k: f[k][()] for k in ("step", "time", "body_pose", "link_pose", "slab_height", "offset")}
