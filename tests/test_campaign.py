@@ -334,7 +334,8 @@ def test_cli_refuses_bad_campaigns_in_one_line(tmp_path):
 # bed cache (content-keyed), which the README's main job has already filled with this bed. That a run computed
 # again from scratch is bitwise the same is tests/test_campaign_engine.py's (dask vs local executor, tiny bed);
 # it is not repeated here, where it cost a third ci_small run (6.5 min in CI). The two runs go side by side on one
-# thread each (run.threads is in no digest): two 1-thread runs do 1.3-1.8x the work of one 2-thread run here.
+# thread each (run.threads is in no digest): on the study's 2-core VMs two 1-thread runs did 1.3-1.85x the work of
+# one 2-thread run (results/validation/README.md).
 RECORDED = {"circle": {"dem_x": 0.0625}, "figure8": {"dem_theta": -0.4015}}
 BAND = 0.25
 
