@@ -58,7 +58,10 @@ Cache: directory ``$SANDSWIM_CACHE/beds`` if ``SANDSWIM_CACHE`` is set, else
 (:func:`bed_key`). Writes are atomic (temporary name + rename), and a per-key lock file
 (``fcntl.flock``) makes a second process wait for the first one's bed instead of settling the same
 bed twice. An entry that fails to load is moved aside (``<key>.h5.corrupt-<time>``) with a
-:class:`BedCacheWarning` naming it, and rebuilt.
+:class:`BedCacheWarning` naming it, and rebuilt. A bed that is settling is checkpointed beside its entry
+(``<key>.settling.h5``, a :mod:`dem.checkpoint` file with the fill's top and the spec as extra state) every
+``SETTLE_CHECKPOINT_EVERY`` steps and when a SIGINT or SIGTERM stops it; the next build resumes from it and gives
+the same bed bit for bit (the checks fall on the same steps), then removes it.
 """
 
 from __future__ import annotations
@@ -86,6 +89,10 @@ BED_FORMAT = "sandswim-dem-bed"
 BED_FORMAT_VERSION = 1
 # Bump when the fill or settle algorithm changes, so cached beds from the old one are not reused.
 BED_ALGORITHM_VERSION = 1
+# Steps between checkpoints of a settling bed in the cache (``<key>.settling.h5``; a SIGINT or SIGTERM also writes
+# one): for the study's largest bed (674k spheres) about 115 MB every 3.4e9 particle-steps, i.e. every 10-25 min
+# on 2 cores at 2.2-6e6 particle-steps per second.
+SETTLE_CHECKPOINT_EVERY = 5_000
 
 PARTICLE_UNITS = {
     "position": "m",
@@ -582,6 +589,10 @@ class BedCache:
     def path(self, key: str) -> Path:
         return self.directory / f"{key}.h5"
 
+    def settling_path(self, key: str) -> Path:
+        """The checkpoint of a bed that is still settling (:func:`settle_bed`); removed once the bed is stored."""
+        return self.directory / f"{key}.settling.h5"
+
     @staticmethod
     def move_aside(path: Path) -> Path:
         """Rename a bad cache file to ``<name>.corrupt-<UTC time>`` (kept for inspection); returns the new path."""
@@ -619,6 +630,7 @@ class BedCache:
                                   f"{str(aside)!r} and rebuilding the bed", BedCacheWarning, stacklevel=2)
             bed = build()
             save_bed(path, bed)
+            self.settling_path(key).unlink(missing_ok=True)
             return bed, False
 
 
@@ -680,12 +692,23 @@ def make_engine_and_state(model, particles: Mapping[str, np.ndarray], fixed_poin
 
 
 def settle(engine, state, model, spec: BedSpec, fill_top: float,
-           progress: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+           progress: Callable[[int, float], None] | None = None, *, start_step: int = 0,
+           checkpoint: Callable[[int], None] | None = None,
+           checkpoint_every: int | None = None) -> dict[str, Any]:
     """Step until the bed is at rest (criterion in the module docstring); returns statistics.
+
+    The state is stepped in chunks that end on multiples of ``spec.check_every`` (counted from the fill), so a
+    settling resumed at ``start_step`` (a step a checkpoint was taken at) checks the kinetic energy at the same
+    steps as one that never stopped, and gives the same bed bit for bit. ``checkpoint(steps)``, when given, is
+    called (after a chunk's checks) every time ``steps`` passes a multiple of ``checkpoint_every``, and at the
+    chunk in which a SIGINT or SIGTERM arrives; the signal then acts (``dem.simulation``'s deferred signals). It is
+    never called for the settled state: that is the bed.
 
     Raises :class:`BedSettleError` when the engine reports a blow-up or the bed is still moving
     after ``spec.max_settle_time``.
     """
+    from dem.simulation import deferred_signals
+
     g = _gravity_magnitude(model)
     dt = float(engine.prepare(state))
     host = state.to_numpy()
@@ -694,38 +717,95 @@ def settle(engine, state, model, spec: BedSpec, fill_top: float,
     lower = _container_of(model)[0]
     min_time = math.sqrt(2.0 * max(fill_top - lower[2], 0.0) / g)
     max_steps = int(math.ceil(spec.max_settle_time / dt))
-    steps = 0
+    steps = int(start_step)
     ke = math.inf
-    while steps < max_steps:
-        chunk = min(spec.check_every, max_steps - steps)
-        engine.step(state, chunk)
-        steps += chunk
-        problem = diagnostics.health(engine, state)
-        if problem is not None:
-            raise BedSettleError(f"bed blew up while settling at step {steps}: particle "
-                                 f"{problem[0]}: {problem[1]}")
-        ke = float(diagnostics.kinetic_energy(engine, state)) / spec.n_particles
-        if progress is not None:
-            progress(steps, ke / threshold)
-        if steps * dt >= min_time and ke < threshold:
-            break
-    else:
+    settled = False
+    with deferred_signals() as pending:
+        while steps < max_steps:
+            chunk = min(spec.check_every - steps % spec.check_every, max_steps - steps)
+            engine.step(state, chunk)
+            steps += chunk
+            problem = diagnostics.health(engine, state)
+            if problem is not None:
+                raise BedSettleError(f"bed blew up while settling at step {steps}: particle "
+                                     f"{problem[0]}: {problem[1]}")
+            ke = float(diagnostics.kinetic_energy(engine, state)) / spec.n_particles
+            if progress is not None:
+                progress(steps, ke / threshold)
+            if steps * dt >= min_time and ke < threshold:
+                settled = True
+                break
+            if checkpoint is not None and (pending or (checkpoint_every is not None and
+                                                       steps // checkpoint_every > (steps - chunk) // checkpoint_every)):
+                checkpoint(steps)
+            if pending:
+                break
+    if not settled:   # a signal whose handler returned, or the time limit
         raise BedSettleError(
             f"bed not settled after max_settle_time = {spec.max_settle_time} s ({steps} steps): "
             f"kinetic energy per particle {ke:.3g} J, threshold {threshold:.3g} J "
-            f"(ke_threshold_factor {spec.ke_threshold_factor} x m g d); raise max_settle_time")
+            f"(ke_threshold_factor {spec.ke_threshold_factor} x m g d); raise max_settle_time"
+            if steps >= max_steps else f"settling interrupted at step {steps}")
     return {"settle_steps": steps, "settle_time": steps * dt,
             "kinetic_energy_per_particle": ke, "kinetic_energy_threshold": threshold}
 
 
-def settle_bed(model, spec: BedSpec, *, progress: Callable[[int, float], None] | None = None) -> SettledBed:
-    """Fill, settle and measure a bed (no cache). Needs ``dem.runtime.init`` first."""
-    particles, fill_top = fill_particles(model, spec)
+def _settling_checkpoint(path: Path | None, model, spec: BedSpec):
+    """The settling checkpoint at ``path`` for this model and spec, or None when there is none; one that is
+    unreadable or for another bed is moved aside with a :class:`BedCacheWarning` (settling starts from the fill)."""
+    from dem.checkpoint import CheckpointError, read_checkpoint
+
+    if path is None or not path.exists():
+        return None
+    try:
+        ckpt = read_checkpoint(path, model_json=settling_model_json(model))
+        if ckpt.extra_state.get("spec") != canonical_json(spec):
+            raise CheckpointError("it was written for another bed spec")
+        return ckpt
+    except (CheckpointError, OSError, KeyError) as exc:
+        aside = BedCache.move_aside(path)
+        warnings.warn(f"settling checkpoint {str(path)!r} is unusable ({exc}); moved it to {str(aside)!r} and "
+                      "settling from the fill", BedCacheWarning, stacklevel=3)
+        return None
+
+
+def settle_bed(model, spec: BedSpec, *, progress: Callable[[int, float], None] | None = None,
+               checkpoint_path: str | os.PathLike | None = None,
+               checkpoint_every: int | None = None) -> SettledBed:
+    """Fill, settle and measure a bed (no cache). Needs ``dem.runtime.init`` first.
+
+    checkpoint_path: where the settling is checkpointed (every ``checkpoint_every`` steps, and when a SIGINT or
+    SIGTERM stops it) and resumed from if the file is there; the bed is the same bit for bit. The caller removes
+    the file once the bed is stored (:meth:`BedCache.get_or_build` does). None: no checkpoints.
+    checkpoint_every: steps between checkpoints (None: ``SETTLE_CHECKPOINT_EVERY``).
+    """
+    from dem.checkpoint import write_checkpoint
+
+    path = None if checkpoint_path is None else Path(checkpoint_path)
+    model_json = settling_model_json(model)
     lower, upper, open_top = _container_of(model)
-    check_inside(particles["position"], particles["radius"], lower, upper, open_top=open_top,
-                 tolerance=0.0, what="bed fill")
-    engine, state = make_engine_and_state(model, particles)
-    info = settle(engine, state, model, spec, fill_top, progress=progress)
+    resumed = _settling_checkpoint(path, model, spec)
+    if resumed is None:
+        particles, fill_top = fill_particles(model, spec)
+        check_inside(particles["position"], particles["radius"], lower, upper, open_top=open_top,
+                     tolerance=0.0, what="bed fill")
+        engine, state = make_engine_and_state(model, particles)
+        start_step = 0
+    else:
+        from dem.state import State
+        from dem.step import Engine
+        state = State.from_numpy(resumed.state)
+        engine = Engine(model)
+        fill_top, start_step = float(resumed.extra_state["fill_top"]), resumed.step
+    dt = float(engine.prepare(state))
+
+    def save(steps: int) -> None:
+        write_checkpoint(path, state.to_numpy(), step=steps, time=steps * dt, model_json=model_json,
+                         extra_state={"fill_top": fill_top, "spec": canonical_json(spec)})
+
+    info = settle(engine, state, model, spec, fill_top, progress=progress, start_step=start_step,
+                  checkpoint=None if path is None else save,
+                  checkpoint_every=SETTLE_CHECKPOINT_EVERY if checkpoint_every is None else checkpoint_every)
     host = state.to_numpy()
     order = np.argsort(host["particle_id"], kind="stable")
     settled = {name: np.ascontiguousarray(np.asarray(host[name])[order])
@@ -740,7 +820,6 @@ def settle_bed(model, spec: BedSpec, *, progress: Callable[[int, float], None] |
         info["packing_fraction"] = float("nan")
         info["surface_height"] = surface_height(settled["position"], settled["radius"], lower, upper)
     info["fill_top"] = fill_top
-    model_json = settling_model_json(model)
     return SettledBed(particles=settled, spec=spec, key=bed_key(spec, model_json),
                       model_json=model_json, info=info)
 
@@ -758,7 +837,8 @@ def build_bed(model, spec: BedSpec, *, cache: "BedCache | str | os.PathLike | bo
         cache = BedCache(None if cache is True else cache)
     model_json = settling_model_json(model)
     key = bed_key(spec, model_json)
-    return cache.get_or_build(key, lambda: settle_bed(model, spec, progress=progress),
+    return cache.get_or_build(key, lambda: settle_bed(model, spec, progress=progress,
+                                                      checkpoint_path=cache.settling_path(key)),
                               model_json=model_json, spec=spec)
 
 

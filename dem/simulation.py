@@ -65,7 +65,7 @@ from dem.io import check_writable_file
 
 
 @contextlib.contextmanager
-def _deferred_signals(signals=(signal.SIGINT, signal.SIGTERM)):
+def deferred_signals(signals=(signal.SIGINT, signal.SIGTERM)):
     """While the block runs, SIGINT / SIGTERM are only recorded (yields the list of those received); on leaving
     it the previous handlers come back and the first recorded signal is raised again, so it acts as it would
     have, only at a step boundary. A second SIGINT inside the block acts at once (Ctrl-C twice still stops a
@@ -243,7 +243,7 @@ class Simulation:
             self.progress.start(self.step, end, n_particles=self._n_particles(), dt=getattr(self.engine, "dt", None))
         last_good = self.step
         try:
-            with _deferred_signals() as pending:
+            with deferred_signals() as pending:
                 while self.step < end:
                     target = self._next_event(end)
                     self.engine.step(self.state, target - self.step)

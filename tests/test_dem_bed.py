@@ -3,6 +3,8 @@ test_dem_bed_settle below, which needs the engine)."""
 
 import dataclasses
 import multiprocessing
+import os
+import signal
 import time
 
 import h5py
@@ -11,6 +13,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dem import bed as bedmod
+from dem.checkpoint import read_checkpoint
 from dem.bed import (BedCache, BedFileError, BedSpec, SettledBed, bed_key, check_inside, fill_box,
                      load_bed, packing_fraction, save_bed)
 
@@ -232,10 +235,20 @@ def _small_bed_setup(n=250):
     return model.replace(material=softer, dt=2.5e-5), spec
 
 
-def test_settle_a_small_bed_then_reuse_it_from_the_cache(taichi_runtime, tmp_path):
+@pytest.fixture(scope="module")
+def small_bed_cache(taichi_runtime, tmp_path_factory):
+    """A cache folder holding the small bed, settled once for this module: ``(cache folder, bed)``."""
     model, spec = _small_bed_setup()
-    bed, from_cache = bedmod.build_bed(model, spec, cache=tmp_path)
+    folder = tmp_path_factory.mktemp("small_bed_cache")
+    bed, from_cache = bedmod.build_bed(model, spec, cache=folder)
     assert not from_cache
+    return folder, bed
+
+
+def test_settle_a_small_bed_then_reuse_it_from_the_cache(small_bed_cache):
+    model, spec = _small_bed_setup()
+    tmp_path, bed = small_bed_cache
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{bed.key}.h5", f"{bed.key}.lock"]  # no settling file
     info = bed.info
     assert info["kinetic_energy_per_particle"] < info["kinetic_energy_threshold"]
     # settled at least for the free-fall time of the fill column
@@ -264,6 +277,63 @@ def test_settle_a_small_bed_then_reuse_it_from_the_cache(taichi_runtime, tmp_pat
     # the body laws do not change the bed's key
     other_body = model.replace(particle_body=dataclasses.replace(model.particle_body, friction=0.9))
     assert bedmod.settling_model_json(other_body) == bedmod.settling_model_json(model)
+
+
+class Crash(Exception):
+    """Stands for a process killed without warning (kill -9, a lost machine)."""
+
+
+def test_an_interrupted_settling_resumes_to_the_same_bed(small_bed_cache, tmp_path, monkeypatch):
+    """Settling stopped twice, once by a crash (it resumes from the last periodic checkpoint) and once by Ctrl-C
+    (a checkpoint of the very step), ends in the bed of a settling that never stopped, bit for bit; the settling
+    checkpoint is gone once the bed is stored."""
+    model, spec = _small_bed_setup()
+    unbroken = small_bed_cache[1]
+    assert unbroken.info["settle_steps"] > 7_000
+    cache = BedCache(tmp_path)
+    key = unbroken.key
+    monkeypatch.setattr(bedmod, "SETTLE_CHECKPOINT_EVERY", 2_000)
+
+    def stop_at(step, how):
+        seen = []
+
+        def progress(steps, ke_ratio):
+            seen.append(steps)
+            if steps == step:
+                if how == "crash":
+                    raise Crash()
+                os.kill(os.getpid(), signal.SIGINT)
+        return progress, seen
+
+    progress, seen = stop_at(4_250, "crash")
+    with pytest.raises(Crash):
+        bedmod.build_bed(model, spec, cache=cache, progress=progress)
+    assert read_checkpoint(cache.settling_path(key)).step == 4_000 and not cache.path(key).exists()
+
+    progress, seen = stop_at(6_750, "sigint")
+    with pytest.raises(KeyboardInterrupt):
+        bedmod.build_bed(model, spec, cache=cache, progress=progress)
+    assert seen[0] == 4_250 and read_checkpoint(cache.settling_path(key)).step == 6_750
+
+    resumed, from_cache = bedmod.build_bed(model, spec, cache=cache)
+    assert not from_cache and not cache.settling_path(key).exists()
+    assert resumed.info["settle_steps"] == unbroken.info["settle_steps"]
+    assert bedmod.content_checksum(resumed.particles) == bedmod.content_checksum(unbroken.particles)
+
+
+def test_an_unusable_settling_checkpoint_is_moved_aside(taichi_runtime, tmp_path):
+    """A settling checkpoint of another bed (here: another seed's) is not resumed from: it is moved aside with a
+    warning naming it, and the bed settles from its own fill."""
+    model, spec = _small_bed_setup(n=20)
+    cache = BedCache(tmp_path)
+    key = bed_key(spec, bedmod.settling_model_json(model))
+    other = dataclasses.replace(spec, seed=7)
+    bedmod.settle_bed(model, other, checkpoint_path=cache.settling_path(key), checkpoint_every=250)
+    assert cache.settling_path(key).exists()       # the other bed's last checkpoint, under this bed's name
+    with pytest.warns(bedmod.BedCacheWarning, match="another bed spec"):
+        bed, _ = bedmod.build_bed(model, spec, cache=cache)
+    assert len(list(tmp_path.glob(f"{key}.settling.h5.corrupt-*"))) == 1
+    assert bedmod.content_checksum(bed.particles) == bedmod.content_checksum(bedmod.settle_bed(model, spec).particles)
 
 
 def test_particles_outside_the_container_are_refused_before_settling(taichi_runtime):

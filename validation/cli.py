@@ -486,11 +486,12 @@ def interrupted_message(args) -> str:
         held = sum(1 for _ in Path(where).glob("runs/*/checkpoint.h5"))
         return (f"interrupted; finished runs in {where} are kept, {held} unfinished run(s) resume from their "
                 "checkpoints and the others start again (stopped before their first checkpoint; beds already in "
-                "the bed cache are kept): run the same command again")
+                "the bed cache are kept, and a bed that was settling resumes from its checkpoint there): run the "
+                "same command again")
     if (Path(where) / "checkpoint.h5").exists() or any((Path(where) / "parts").glob("*.npz")):
         return f"interrupted; the run in {where} is resumable from its checkpoint: run the same command again"
     return (f"interrupted before the run in {where} wrote its first checkpoint; the same command starts it again "
-            "(beds already in the bed cache are kept)")
+            "(beds already in the bed cache are kept, and a bed that was settling resumes from its checkpoint there)")
 
 
 if __name__ == "__main__":
