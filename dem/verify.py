@@ -30,6 +30,7 @@ unit says otherwise).  Needs ``dem.runtime.init`` first.  Nothing here writes fi
 
 from __future__ import annotations
 
+import contextvars
 import math
 
 import numpy as np
@@ -57,14 +58,25 @@ def _mass(r=RADIUS, rho=DENSITY):
     return rho * 4.0 / 3.0 * math.pi * r**3
 
 
+# Whether the checks' engines sum in fixed point: set by run_checks for the checks it runs (the checks build their
+# engines deep inside; a context variable instead of a flag threaded through every one of them).
+_FIXED_POINT_SUMS = contextvars.ContextVar("fixed_point_sums", default=False)
+
+
+def _new_engine(model, fixed_point_sums: bool | None = None):
+    """An engine for a check: ``fixed_point_sums`` given, or as run_checks was asked."""
+    from dem.step import Engine
+    engine = Engine(model)
+    engine.fixed_point_sums = _FIXED_POINT_SUMS.get() if fixed_point_sums is None else bool(fixed_point_sums)
+    return engine
+
+
 def _engine_state(model, position, velocity=None, radius=RADIUS, body_half_extents=None, omega=None):
     from dem.state import ParticleArrays, State
-    from dem.step import Engine
     pa = ParticleArrays.from_density(np.asarray(position, float), radius, model.material.density,
                                      velocity=velocity, angular_velocity=omega)
     state = State.from_particles(pa, body_half_extents=body_half_extents)
-    engine = Engine(model)
-    return engine, state
+    return _new_engine(model), state
 
 
 def _by_id(nd, state):
@@ -329,10 +341,9 @@ def _cluster(restitution, mu, n_side=(7, 7, 6), seed=3, speed=0.3):
                   container=Container((0.0, 0.0, 0.0), (0.4, 0.4, 0.4), open_top=False), gravity=(0, 0, 0),
                   dt=2e-6, reference_speed=1.0)
     from dem.state import ParticleArrays, State
-    from dem.step import Engine
     pa = ParticleArrays.from_density(pos, radius, DENSITY, velocity=vel, angular_velocity=omega)
     state = State.from_particles(pa)
-    return Engine(model), state, model
+    return _new_engine(model), state, model
 
 
 def check_momentum(steps=4000) -> list[dict]:
@@ -422,31 +433,36 @@ CHECKS = {
 }
 
 
-def run_checks(only=None) -> list[dict]:
+def run_checks(only=None, *, fixed_point_sums: bool = False) -> list[dict]:
     """Run every check (or those whose group name or result name contains ``only``) and return the results.
 
+    fixed_point_sums: the checks' engines sum their contacts in fixed point (``Engine.fixed_point_sums``; the
+    packing check's bed is settled with the default sums, as every bed is).
     Needs ``dem.runtime.init`` first; initialises the CPU runtime itself when nobody has."""
     from dem import runtime
     if not runtime.is_initialised():
         runtime.init("cpu")
     results = []
-    for group, fn in CHECKS.items():
-        if only is not None and only not in group and not only.startswith(group.split("_")[0]):
-            continue
-        for res in fn():
-            if only is None or only in res["name"] or only in group:
-                results.append(res)
+    token = _FIXED_POINT_SUMS.set(bool(fixed_point_sums))
+    try:
+        for group, fn in CHECKS.items():
+            if only is not None and only not in group and not only.startswith(group.split("_")[0]):
+                continue
+            for res in fn():
+                if only is None or only in res["name"] or only in group:
+                    results.append(res)
+    finally:
+        _FIXED_POINT_SUMS.reset(token)
     return results
 
 
 def reproducibility_case(steps: int = 300, tangential: str = "coulomb_nohistory", seed: int = 7,
-                         n_side=(9, 9, 8)) -> dict:
+                         n_side=(9, 9, 8), fixed_point_sums: bool = False) -> dict:
     """A small busy system for bitwise comparisons (threads, restarts): a polydisperse cloud falling in a
     box onto a rotated, moving body, friction and damping on, many neighbour rebuilds and reorders.
 
     Returns the final ``state.to_numpy()`` plus ``body_force_series``/``body_torque_series`` (steps, B, 3)."""
     from dem.state import ParticleArrays, State
-    from dem.step import Engine
     rng = np.random.default_rng(seed)
     idx = np.stack(np.meshgrid(*[np.arange(k) for k in n_side], indexing="ij"), -1).reshape(-1, 3)
     rng.shuffle(idx)                                    # memory order unrelated to space: the sort must work
@@ -467,7 +483,7 @@ def reproducibility_case(steps: int = 300, tangential: str = "coulomb_nohistory"
                   container=Container((0.0, 0.0, 0.0), (0.07, 0.07, 0.1)), dt=1e-5)
     state = State.from_particles(ParticleArrays.from_density(pos, radius, DENSITY, velocity=vel),
                                  body_half_extents=[half])
-    engine = Engine(model)
+    engine = _new_engine(model, fixed_point_sums)
     forces, torques = [], []
     for k in range(steps):
         engine.set_bodies(state, [centre + [0.0, 0.2 * k * 1e-5, 0.0]], [rot], [[0.0, 0.2, 0.0]], [[0, 0, 1.0]])

@@ -102,9 +102,8 @@ def test_fixed_point_threads_bitwise_identical(tmp_path):
     (2 with the cores kept awake): identical bytes, and different bits from the f64 gather."""
     code = ("import sys, numpy as np, dem.runtime as rt; rt.init('cpu', int(sys.argv[1]));"
             "int(sys.argv[1]) == 2 and rt.keep_cores_awake();"
-            "from dem.step import Engine; Engine.fixed_point_sums = sys.argv[4] == 'fixed';"
             "from dem.verify import reproducibility_case as c; np.savez(sys.argv[2], **c(steps=200, "
-            "tangential=sys.argv[3]))")
+            "tangential=sys.argv[3], fixed_point_sums=sys.argv[4] == 'fixed'))")
     env = dict(os.environ, PYTHONHASHSEED="0")
     for tangential in ("coulomb_nohistory", "mindlin"):
         runs = {}

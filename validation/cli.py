@@ -193,10 +193,7 @@ def cmd_verify(args):
         if not groups:
             raise UsageError(f"--only {args.only!r}: no such check; the checks are {', '.join(verify.CHECKS)}")
     init_runtime(args.arch, args.threads)
-    if args.fixed_point:
-        from dem.step import Engine
-        Engine.fixed_point_sums = True       # every engine of this process (the checks settle no cached bed)
-    results = verify.run_checks(only=args.only)
+    results = verify.run_checks(only=args.only, fixed_point_sums=args.fixed_point)
     if not results:
         raise UsageError(f"--only {args.only!r}: no check matched; the checks are {', '.join(verify.CHECKS)}")
     failed = 0
