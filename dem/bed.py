@@ -797,6 +797,8 @@ def settle_bed(model, spec: BedSpec, *, progress: Callable[[int, float], None] |
         state = State.from_numpy(resumed.state)
         engine = Engine(model)
         fill_top, start_step = float(resumed.extra_state["fill_top"]), resumed.step
+        if hasattr(progress, "resumed_at"):
+            progress.resumed_at(start_step)
     dt = float(engine.prepare(state))
 
     def save(steps: int) -> None:

@@ -153,7 +153,7 @@ class ProgressDisplay:
 
 class SettleProgress:
     """``dem.bed.settle``'s progress callback: a line every ``interval`` seconds (on any stream: settling has no
-    bar), and ``close()`` for the closing line."""
+    bar), ``resumed_at(step)`` for a settling resumed from its checkpoint, and ``close()`` for the closing line."""
 
     def __init__(self, description: str = "bed", interval: float | None = None, stream=None,
                  n_particles: int | None = None):
@@ -164,20 +164,28 @@ class SettleProgress:
         self._t0 = None
         self._last = None
         self._steps = 0
+        self._first_steps = 0
         self._ratio = None
+        self._resumed_at = None
+
+    def resumed_at(self, step: int) -> None:
+        self._resumed_at = int(step)
+        log_line(f"{self.description}: settling resumed from its checkpoint at step {step}", self.stream)
 
     def __call__(self, steps: int, ke_ratio: float) -> None:
         now = time.perf_counter()
         if self._t0 is None:
             self._t0 = self._last = now
+            self._first_steps = int(steps)
         self._steps, self._ratio = int(steps), float(ke_ratio)
         if now - self._last >= self.interval:
             self._last = now
-            rate = steps / max(now - self._t0, 1e-9)
+            rate = (steps - self._first_steps) / max(now - self._t0, 1e-9)
             log_line(f"{self.description}: settling, step {steps}, {rate:,.0f} steps/s, kinetic energy "
                      f"{ke_ratio:.3g} x the settled threshold", self.stream)
 
     def close(self) -> None:
         if self._t0 is not None:
-            log_line(f"{self.description}: settled in {self._steps} steps, "
+            resumed = "" if self._resumed_at is None else f" (resumed at step {self._resumed_at})"
+            log_line(f"{self.description}: settled in {self._steps} steps{resumed}, "
                      f"{_duration(time.perf_counter() - self._t0)}", self.stream)

@@ -52,7 +52,24 @@ def test_settle_progress_lines():
     s.close()
     lines = out.getvalue().splitlines()
     assert "settling, step 2000" in lines[-2] and "0.5 x the settled threshold" in lines[-2]
-    assert lines[-1].startswith("bed: settled in 2000 steps")
+    assert lines[-1].startswith("bed: settled in 2000 steps,")
+
+
+def test_settle_progress_of_a_resumed_settling():
+    """Resumed at step 6000: a line says so, the rate counts only the steps done since (not the 6000 before the
+    checkpoint), and the closing line names the step it resumed at."""
+    out = io.StringIO()
+    s = SettleProgress(interval=0.0, stream=out)
+    s.resumed_at(6000)
+    s(6500, 5.0)
+    time.sleep(0.05)
+    s(7000, 0.5)
+    s.close()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "bed: settling resumed from its checkpoint at step 6000"
+    rate = float(lines[-2].split(", ")[2].split()[0].replace(",", ""))
+    assert 0 < rate <= 500 / 0.05
+    assert lines[-1].startswith("bed: settled in 7000 steps (resumed at step 6000),")
 
 
 def test_campaign_progress_lines_off_a_terminal(tmp_path, monkeypatch, capsys):
