@@ -735,8 +735,8 @@ def settle(engine, state, model, spec: BedSpec, fill_top: float,
             if steps * dt >= min_time and ke < threshold:
                 settled = True
                 break
-            if checkpoint is not None and (pending or (checkpoint_every is not None and
-                                                       steps // checkpoint_every > (steps - chunk) // checkpoint_every)):
+            periodic = checkpoint_every is not None and steps // checkpoint_every > (steps - chunk) // checkpoint_every
+            if checkpoint is not None and (pending or periodic):
                 checkpoint(steps)
             if pending:
                 break
