@@ -229,3 +229,31 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
             f"{ROOT}/results/validation/study/runs/{base}") in text
     assert "campaign run configs/validation_study.toml --set run.threads=1 --set run.keep_awake=true --workers 2" in text
     assert "threads 1 (single runs 1), workers 2, keep_awake true" in text
+
+
+def test_committed_json_results_hold_no_machine_paths():
+    """A committed summary reads the same in every checkout: no JSON under results/ names an absolute path, and a
+    drag summary's "files" name files beside it (committed, or kinds that are never committed)."""
+    def strings(x):
+        if isinstance(x, dict):
+            for v in x.values():
+                yield from strings(v)
+        elif isinstance(x, list):
+            for v in x:
+                yield from strings(v)
+        elif isinstance(x, str):
+            yield x
+
+    if (ROOT / ".git").exists() and shutil.which("git"):  # the committed ones, not a running campaign's folders
+        listed = subprocess.run(["git", "ls-files", "results/*.json"], cwd=ROOT, capture_output=True, text=True)
+        found = [ROOT / name for name in listed.stdout.split()]
+    else:
+        found = sorted((ROOT / "results").rglob("*.json"))
+    assert found, "no JSON under results/"
+    for path in found:
+        doc = json.loads(path.read_text())
+        absolute = [s for s in strings(doc) if s.startswith(("/work/", "/home/", "/tmp/", "/root/"))]
+        assert not absolute, f"{path.relative_to(ROOT)} holds machine paths: {absolute[:3]}"
+    for path in (p for p in found if p.name == "drag_summary.json"):
+        for name in json.loads(path.read_text())["files"].values():
+            assert (path.parent / name).is_file() or name in NEVER, f"{path.relative_to(ROOT)}: {name}"

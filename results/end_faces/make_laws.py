@@ -8,7 +8,7 @@ v2 = json.loads((d / "drag_law_v2.json").read_text())
 out = d / "variants"; out.mkdir(exist_ok=True)
 def maladen(entry, name):
     return {"format": "sandswim-law/1", "kind": "maladen", "name": name, "units": "N/m",
-            "provenance": f"{d}/drag_summary.json faces.{name}", **{k: entry[k] for k in ("C_S", "C_F", "C_L", "gamma")}}
+            "provenance": f"{d.name}/drag_summary.json faces.{name}", **{k: entry[k] for k in ("C_S", "C_F", "C_L", "gamma")}}
 (out / "whole_link.json").write_text(json.dumps(maladen(summ["faces"]["whole_link_law"], "whole_link_law")))
 side_only = {k: v for k, v in v2.items() if k not in ("end_face", "applied")}
 (out / "v2_side_only.json").write_text(json.dumps(side_only))
