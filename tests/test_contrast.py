@@ -326,7 +326,7 @@ def test_a_contrast_law_file_that_is_gone_is_named_before_any_comparison(contras
 def test_dem_means_leave_out_the_start_up_cycles(tmp_path):
     """[campaign.convergence].skip_cycles: per_cycle keeps every cycle, mean and std use the later ones only."""
     from swimmer.frames import MiddleFrame
-    from validation.analysis.compare import dem_cycles
+    from validation.analysis.compare import dem_cycles, spread_text
 
     ramp, spc, cycles, dt = 10, 100, 4, 1e-3
     advance = np.array([0.5, 1.0, 1.0, 1.0])      # m per cycle: a slow first cycle, then steady
@@ -358,6 +358,10 @@ def test_dem_means_leave_out_the_start_up_cycles(tmp_path):
     early = dem_cycles(tmp_path, MiddleFrame(), body_length, clear_cycles=2)
     assert early["used"] == (0, 2) and early["mean"][0] == pytest.approx(0.75 / body_length)
     np.testing.assert_allclose(early["per_cycle"], every["per_cycle"])  # every cycle is still recorded
+    # one cycle used has no spread: NaN (not 0, which would read as a perfectly repeatable swim), and the text says so
+    one = dem_cycles(tmp_path, MiddleFrame(), body_length, skip_cycles=1, clear_cycles=2)
+    assert one["used"] == (1, 2) and np.isnan(one["std"]).all()
+    assert spread_text(one["std"][0]) == "(one cycle: no spread)" and spread_text(0.0123) == "+- 0.012"
 
 
 def test_runs_near_a_wall_are_cut_or_refused_in_the_comparison(tmp_path):

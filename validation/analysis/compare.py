@@ -179,7 +179,7 @@ def dem_cycles(run_directory, frame, body_length: float, skip_cycles: int = 0, c
     (the start-up transient, ``[campaign.convergence].skip_cycles``), or over all of them when a run has no more
     cycles than that (``skipped`` says how many were left out), and before cycle ``clear_cycles`` (the first one
     within the wall clearance, ``validation.runs.swim.cycles_clear_of_walls``; None: all; ``used``: the cycles
-    the mean is over)."""
+    the mean is over). ``std`` is NaN where the mean is over one cycle (``spread_text`` says so)."""
     d = Path(run_directory)
     summary = json.loads((d / "summary.json").read_text())
     with h5py.File(d / "swim.h5", "r") as f:
@@ -205,9 +205,11 @@ def dem_cycles(run_directory, frame, body_length: float, skip_cycles: int = 0, c
         raise ValueError(f"{d}: no cycle clear of the walls")
     skipped = int(skip_cycles) if end > skip_cycles else 0
     kept = per_cycle[skipped:end]
+    # one cycle has no spread: NaN, not a std of 0 that would read as a perfectly repeatable swim
+    std = kept.std(0) if len(kept) > 1 else np.full(per_cycle.shape[1], np.nan)
     return {"phase": np.concatenate(phases), "cycle": np.concatenate(cycle_index), "xi": np.concatenate(xis),
             "displacement": np.concatenate(disps), "per_cycle": per_cycle, "mean": kept.mean(0),
-            "std": kept.std(0), "skipped": skipped, "used": (skipped, end), "summary": summary}
+            "std": std, "skipped": skipped, "used": (skipped, end), "summary": summary}
 
 
 def predicted_cycle(predictor, gait, steps: int) -> dict:
@@ -529,6 +531,12 @@ PAPER_UNIT_CIRCLE_RATIO = 1.55  # REFERENCE.md section 7: the granular unit circ
 _PRED_NAMES = {"rft": "nonlinear RFT", "connection": "connection integral", "ccf": "CCF estimate"}
 
 
+def spread_text(std, sign: str = "+-") -> str:
+    """'+- <std>' after a DEM mean over cycles, or what stands in for it where one cycle gave no spread (NaN)."""
+    std = _num(std)
+    return f"{sign} {std:.2g}" if np.isfinite(std) else "(one cycle: no spread)"
+
+
 def _num(value):
     try:
         return float(value)
@@ -595,8 +603,8 @@ def paper_agreement(rows) -> dict:
     misses = [e for e in runs if e["law_label"] == CAMPAIGN_LABEL and e["prediction"] == "rft"
               and (not e["sign_right"] or (e["goal_applies"] and not e["within_goal"]))]
     for e in misses:
-        statements.append(f"Miss: run {e['index']} ({e['label']}), {e['component']} DEM {e['dem']:.4g} +- "
-                          f"{e['dem_std']:.2g} vs nonlinear RFT {e['predicted']:.4g} ({_pct_text(e['reldiff'])}"
+        statements.append(f"Miss: run {e['index']} ({e['label']}), {e['component']} DEM {e['dem']:.4g} "
+                          f"{spread_text(e['dem_std'])} vs nonlinear RFT {e['predicted']:.4g} ({_pct_text(e['reldiff'])}"
                           f"{'' if e['sign_right'] else ', wrong sign'}).")
     return {"runs": runs, "summary": summary, "statements": statements}
 
@@ -649,8 +657,8 @@ def paper_contrast(rows) -> dict:
         laws = "; ".join(f"{lab} " + " / ".join(f"{v:.3g}" for v in ratios.values())
                          for lab, ratios in entry["laws"].items())
         statements.append(
-            f"Unit circle, {where}: DEM x = {entry['dem_x']:.4g} +- {entry['dem_std_x']:.2g} BL per cycle (std over "
-            f"cycles) is {entry['dem_over_viscous']['rft']:.3g} x viscous RFT's x = {ref['rft']:.4g} BL "
+            f"Unit circle, {where}: DEM x = {entry['dem_x']:.4g} {spread_text(entry['dem_std_x'])} BL per cycle (std "
+            f"over cycles) is {entry['dem_over_viscous']['rft']:.3g} x viscous RFT's x = {ref['rft']:.4g} BL "
             f"(the paper: about {PAPER_UNIT_CIRCLE_RATIO} for the granular swimmer). Granular law / viscous ratio "
             f"of x, nonlinear RFT / connection integral / CCF estimate: {laws or 'no granular law'}.")
     flies = {i: run for i, run in by_run.items() if first(run)["gait"] == "butterfly"}
@@ -686,7 +694,8 @@ def paper_contrast(rows) -> dict:
         statements.append(
             f"Butterfly, run {i} ({head['label']}, {head['frame']} frame) against {len(circles)} circle run(s): DEM x = "
             f"{b:.4g} BL per cycle {'exceeds' if b > c else 'does not exceed'} the largest circle's "
-            f"{c:.4g} ({best_row['label']}; difference {b - c:.2g}, combined std over cycles {spread:.2g}). "
+            f"{c:.4g} ({best_row['label']}; difference {b - c:.2g}, combined std over cycles "
+            f"{f'{spread:.2g}' if np.isfinite(spread) else 'none: one cycle'}). "
             f"Each law, butterfly x vs the largest circle x: " + "; ".join(parts) + ".")
     if not unit and not any(s.startswith("Unit circle") for s in statements):
         statements.append("Unit circle: no finished circle run of amplitude 1 rad.")

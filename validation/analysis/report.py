@@ -21,7 +21,7 @@ from pathlib import Path
 
 from . import evidence
 from .compare import (COMPONENTS, PREDICTIONS, compare_campaign, load_comparison, paper_agreement, paper_contrast,
-                      read_summary_csv)
+                      read_summary_csv, spread_text)
 
 TABLE_COLUMNS = (["index", "label", "status", "gait", "amplitude", "direction", "frequency_hz"]
                  + [f"dem_{c}" for c in COMPONENTS] + [f"rft_{c}" for c in COMPONENTS]
@@ -49,7 +49,7 @@ def _contrast_table(rows) -> tuple[list[tuple[str, str]], list[list[str]]]:
         head = preds[PREDICTIONS[0]]
         cells = [f"{index}: {head['label']}", label]
         for c in ("x", "theta"):
-            cells.append(f"{_fmt(head[f'dem_{c}'])} ± {_fmt(head[f'dem_std_{c}'])}")
+            cells.append(f"{_fmt(head[f'dem_{c}'])} {spread_text(head[f'dem_std_{c}'], '±')}")
             cells += [_fmt(preds[p][c]) if p in preds else "" for p in PREDICTIONS]
         table.append(cells)
     return list(laws.items()), table
@@ -61,7 +61,8 @@ def _contrast_markdown(rows) -> list[str]:
     laws, table = _contrast_table(rows)
     lines = ["## Contrast", "",
              "Every finished run predicted with each law below (issue 11 item 4), in the run's `rft.frame` (the optimal "
-             "frame is each law's own, and the DEM is moved into it). DEM: mean ± std over the run's cycles; x in BL, "
+             "frame is each law's own, and the DEM is moved into it). DEM: mean ± std over the run's cycles (none where one "
+             "cycle is used); x in BL, "
              "θ in rad per cycle. Every component and the relative differences: "
              "[comparison/contrast.csv](comparison/contrast.csv).", ""]
     lines += [f"- `{label}`: {description}" for label, description in laws] + [""]
