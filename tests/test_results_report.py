@@ -16,7 +16,7 @@ import pytest
 
 import campaign_fakes
 from validation.campaign import run_campaign
-from validation.config import load_campaign
+from validation.config import SwimConfig, load_campaign
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "results" / "validation" / "README.md"
@@ -26,9 +26,10 @@ COMMITTED = ("PROVENANCE.md", "campaign.json", "report.md", "runs/*/summary.json
              "comparison/summary.csv", "comparison/contrast.csv", "comparison/comparison.h5",
              "comparison/convergence.csv", "comparison/convergence.json", "comparison/figures/*.png",
              "comparison/swims/*/path.png", "calibration/*/drag_summary.json", "calibration/*/drag_law.json",
-             "calibration/*/drag_law_v2.json", "calibration/*/drag_law_tabulated.json", "calibration/*/drag_law.png")
+             "calibration/*/drag_law_v2.json", "calibration/*/drag_law_tabulated.json", "calibration/*/drag_law.png",
+             "calibration/*/parts/*.npz")
 #: never committed (results/validation/.gitignore)
-NEVER = ("checkpoint.h5", "snapshots.h5", "run.lock", "slice.gif", "slice.mp4", "parts/", "drag.h5", "error.txt")
+NEVER = ("checkpoint.h5", "snapshots.h5", "run.lock", "slice.gif", "slice.mp4", "drag.h5", "error.txt")
 
 SMALL = """
 [bed]
@@ -188,7 +189,7 @@ def test_the_readme_lists_what_is_committed_and_the_ignore_file_what_is_not():
         pytest.skip("not a git checkout")
     for name in ("study/runs/abc/checkpoint.h5", "study/runs/abc/snapshots.h5", "study/runs/abc/run.lock",
                  "study/comparison/swims/abc/slice.gif", "study/comparison/swims/abc/slice.mp4",
-                 "study/runs/abc/error.txt", "drag_paper_link/parts/x.npz", "drag_paper_link/drag.h5"):
+                 "study/runs/abc/error.txt", "drag_paper_link/drag.h5"):
         r = subprocess.run(["git", "check-ignore", "-q", f"results/validation/{name}"], cwd=ROOT)
         assert r.returncode == 0, f"{name} is not ignored"
     for pattern in COMMITTED:
@@ -209,12 +210,12 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
                THREADS="1", WORKERS="2")
     bad = subprocess.run(["bash", str(script), "base", "nonsense"], env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "nonsense" in bad.stderr and not (tmp_path / "logs").exists()
-    r = subprocess.run(["bash", str(script), "base", "drag_wake", "study"], env=env, capture_output=True, text=True,
-                       timeout=300)
+    r = subprocess.run(["bash", str(script), "base", "drag_wake", "study", "calibration"], env=env,
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     for _ in range(300):
         logs = list((tmp_path / "logs").glob("*.log"))
-        if logs and "== study ended" in logs[0].read_text():
+        if logs and "== calibration ended" in logs[0].read_text():
             break
         time.sleep(0.1)
     text = logs[0].read_text()
@@ -229,6 +230,10 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
             f"{ROOT}/results/validation/study/runs/{base}") in text
     assert "campaign run configs/validation_study.toml --set run.threads=1 --set run.keep_awake=true --workers 2" in text
     assert "threads 1 (single runs 1), workers 2, keep_awake true" in text
+    # the comparison campaign's calibration alone, into the folder the campaign gives it (its drag digest)
+    calibration = SwimConfig.model_validate(load_campaign(ROOT / "configs" / "validation.toml").resolved()).drag_digest()
+    assert (f"drag configs/validation.toml --set run.threads=1 --set run.keep_awake=true --out "
+            f"{ROOT}/results/validation/validation/calibration/{calibration}") in text
 
 
 def test_committed_json_results_hold_no_machine_paths():

@@ -10,13 +10,16 @@
 #   drag_wake        configs/drag_wake.toml's drag and return pass through its own wake (issue 11 item 6)
 #   study            the convergence campaign, configs/validation_study.toml
 #   validation       the comparison campaign, configs/validation.toml
+#   calibration      that campaign's calibration drags alone, on THREADS (default 2) threads, into its folder
+#                    (validation/calibration/<drag digest>) as the campaign would run them; each finished drag is
+#                    a small committed part, so the 28 drags go on from a fresh clone where they stopped
 #   study:N          the study's run N alone (its index in the campaign, 0-19), on THREADS (default 2) threads,
 #                    into its campaign folder exactly as the campaign would run it: to fit one run into what is
 #                    left of a session (`python -m validation.analysis.convergence cost` gives each run's steps)
 # Why a snapshot: Taichi compiles kernels from the source files when a kernel is first called, so editing dem/
 # while a run is going breaks it. The snapshot is `git archive HEAD` (uncommitted edits are not in it) under
 # $SANDSWIM_SNAPSHOTS (default /tmp/sandswim-snapshots), and its commit goes into the log's first lines and
-# PROVENANCE.md. THREADS is run.threads (in no digest; default 2 for the single runs base and drag_paper_link, 1
+# PROVENANCE.md. THREADS is run.threads (in no digest; default 2 for the single runs: base, the drags, calibration, study:N; 1
 # for the campaigns); WORKERS the campaigns' runs at once (`sandswim campaign run --workers`, default 2): two runs
 # side by side on one core each give 1.33x the throughput of one on two threads (configs/validation_study.toml).
 # KEEP_AWAKE is run.keep_awake (default true; in no digest): one idle-priority busy loop per core while a run lasts,
@@ -27,9 +30,9 @@
 set -euo pipefail
 ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 cd "$ROOT"
-[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, drag_wake, study, study:N, validation)" >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, drag_wake, study, study:N, validation, calibration)" >&2; exit 2; }
 for step in "$@"; do
-  case $step in base|drag_paper_link|drag_wake|study|validation|study:[0-9]|study:[0-9][0-9]) ;;
+  case $step in base|drag_paper_link|drag_wake|study|validation|calibration|study:[0-9]|study:[0-9][0-9]) ;;
     *) echo "$0: unknown step '$step'" >&2; exit 2;; esac
 done
 COMMIT=$(git rev-parse HEAD)
@@ -47,6 +50,8 @@ mkdir -p "$LOGS"
 LOG="$LOGS/$(date -u +%Y%m%dT%H%M%SZ)-$(IFS=-; echo "$*").log"
 base_digest=$(cd "$SNAP" && PYTHONPATH="$SNAP" "$PY" -c \
   "from validation.config import load_campaign as l; print(next(r.digest for r in l('configs/validation_study.toml').runs() if r.group == 'circle.base'))")
+calibration_digest=$(cd "$SNAP" && PYTHONPATH="$SNAP" "$PY" -c \
+  "from validation.config import load_config; print(load_config('configs/validation.toml').drag_digest())")
 
 sandswim() {
   if [ -n "${DRY_RUN:-}" ]; then echo "sandswim $*"; return 0; fi
@@ -85,6 +90,8 @@ run_steps() {
                 --workers "$WORKERS" --out "$ROOT/results/validation/study" ;;
       validation) sandswim campaign run configs/validation.toml --set run.threads="$THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --workers "$WORKERS" --out "$ROOT/results/validation/validation" ;;
+      calibration) sandswim drag configs/validation.toml --set run.threads="$SINGLE_THREADS" --set run.keep_awake="$KEEP_AWAKE" \
+                --out "$ROOT/results/validation/validation/calibration/$calibration_digest" ;;
       study:*) one_run "${step#study:}" ;;
     esac
     rc=$?
@@ -93,7 +100,7 @@ run_steps() {
   done
 }
 
-export SNAP PY ROOT COMMIT THREADS SINGLE_THREADS WORKERS KEEP_AWAKE base_digest DRY_RUN
+export SNAP PY ROOT COMMIT THREADS SINGLE_THREADS WORKERS KEEP_AWAKE base_digest calibration_digest DRY_RUN
 # its own process group (setsid), so that one kill reaches the run itself, which checkpoints and stops
 setsid nohup bash -c "$(declare -f sandswim one_run run_steps)"'; run_steps "$@"' continue "$@" > "$LOG" 2>&1 < /dev/null &
 echo "started $* (process group $!): log $LOG; stop with: kill -TERM -- -$!"
