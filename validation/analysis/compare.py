@@ -657,8 +657,9 @@ def paper_contrast(rows) -> dict:
         laws = "; ".join(f"{lab} " + " / ".join(f"{v:.3g}" for v in ratios.values())
                          for lab, ratios in entry["laws"].items())
         statements.append(
-            f"Unit circle, {where}: DEM x = {entry['dem_x']:.4g} {spread_text(entry['dem_std_x'])} BL per cycle (std "
-            f"over cycles) is {entry['dem_over_viscous']['rft']:.3g} x viscous RFT's x = {ref['rft']:.4g} BL "
+            f"Unit circle, {where}: DEM x = {entry['dem_x']:.4g} {spread_text(entry['dem_std_x'])} BL per cycle"
+            f"{' (std over cycles)' if np.isfinite(entry['dem_std_x']) else ''} is "
+            f"{entry['dem_over_viscous']['rft']:.3g} x viscous RFT's x = {ref['rft']:.4g} BL "
             f"(the paper: about {PAPER_UNIT_CIRCLE_RATIO} for the granular swimmer). Granular law / viscous ratio "
             f"of x, nonlinear RFT / connection integral / CCF estimate: {laws or 'no granular law'}.")
     flies = {i: run for i, run in by_run.items() if first(run)["gait"] == "butterfly"}
