@@ -198,12 +198,31 @@ def test_ci_drag_faces_sum_to_the_link_force(ci_drag):
     assert (out / "drag_law_v2.json").exists()
 
 
-def test_ci_drag_resumes_from_finished_parts(ci_drag):
-    from validation.runs.drag import run_drag
-    cfg, out, cache, summary = ci_drag
-    again = run_drag(cfg, out, cache=cache, progress=False)   # every drag is on disk: no DEM stepping
+def test_ci_drag_resumes_from_finished_parts(ci_drag, tmp_path, monkeypatch):
+    """Every part on disk (as a clone of the committed results/ has them): no settling, no burial, no DEM
+    stepping, and the same law, setup records and bed numbers as the run that did the work."""
+    import shutil
+
+    from validation.runs import drag, medium
+    cfg, out, _, summary = ci_drag
+    assert summary["bed_source"] in ("settled", "cache")
+
+    def no_dem(*args, **kwargs):
+        raise AssertionError("DEM work although every part is on disk")
+
+    for name in ("settled_bed", "bury"):
+        monkeypatch.setattr(medium, name, no_dem)
+    monkeypatch.setattr(drag, "drag_once", no_dem)
+    clone = tmp_path / "clone"
+    shutil.copytree(out / "parts", clone / "parts")
+    again = drag.run_drag(cfg, clone, cache=False, progress=False)
     assert again["law_F_par"] == summary["law_F_par"] and again["law_F_perp"] == summary["law_F_perp"]
-    assert again["setup"] == []  # nothing was buried or dragged again
+    assert again["setup"] == summary["setup"] and len(again["setup"]) == len(cfg.drag.lengths_in_links)
+    assert again["bed_source"] == "parts"
+    for key in ("surface_height", "packing_fraction", "n_bed_particles"):
+        assert again[key] == summary[key]
+    assert (json.loads((clone / "drag_law.json").read_text())["C_S"]
+            == json.loads((out / "drag_law.json").read_text())["C_S"])
 
 
 @pytest.mark.slow

@@ -115,7 +115,7 @@ def fake_measured(cfg):
     return {"psi": psi, "speed": speeds, "length_factor": factors, "mean": comps, "se": small,
             "drag": None, "drift": {c: np.zeros(shape) for c in comps}, "faces": faces, "series": series,
             "overlaps": {key: (0.001, 0.004) for key in series}, "setup": [], "surface_height": 0.04,
-            "packing_fraction": 0.6, "bed_from_cache": True, "n_bed_particles": 1000, "wall_time_s": 0.0}
+            "packing_fraction": 0.6, "bed_source": "parts", "n_bed_particles": 1000, "wall_time_s": 0.0}
 
 
 @pytest.fixture(scope="module", params=[[1.0], [1.0, 1.5]], ids=["one-length", "two-lengths"])

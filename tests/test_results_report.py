@@ -27,7 +27,7 @@ COMMITTED = ("PROVENANCE.md", "campaign.json", "report.md", "runs/*/summary.json
              "comparison/convergence.csv", "comparison/convergence.json", "comparison/figures/*.png",
              "comparison/swims/*/path.png", "calibration/*/drag_summary.json", "calibration/*/drag_law.json",
              "calibration/*/drag_law_v2.json", "calibration/*/drag_law_tabulated.json", "calibration/*/drag_law.png",
-             "calibration/*/parts/*.npz")
+             "calibration/*/parts/*.npz", "calibration/*/parts/*.json")
 #: never committed (results/validation/.gitignore)
 NEVER = ("checkpoint.h5", "snapshots.h5", "run.lock", "slice.gif", "slice.mp4", "drag.h5", "error.txt")
 
@@ -177,6 +177,28 @@ def test_a_calibrated_campaign_regenerates_after_a_move(tmp_path):
     shutil.rmtree(out)
     r = report_cli(dest)
     assert r.returncode == 0, r.stderr
+
+
+def test_a_law_file_as_campaign_law_is_recorded_relative_and_regenerates_after_a_move(tmp_path):
+    """campaign.law a law file beside the campaign folder (as the study names the comparison's calibration): the
+    manifest holds no absolute path, and the folder moved together with the law still reports against that law."""
+    laws = tmp_path / "laws"
+    laws.mkdir()
+    shutil.copy2(ROOT / "results" / "validation" / "drag_paper_link" / "drag_law_v2.json", laws / "law.json")
+    text = PLAIN.replace('law = "rft"', 'law = "laws/law.json"').replace('name = "results_plain"',
+                                                                      'name = "results_lawfile"')
+    _, out = run_fake(tmp_path, text, "lawfile")
+    manifest = (out / "campaign.json").read_text()
+    assert str(tmp_path) not in manifest
+    assert json.loads(manifest)["config"]["campaign"]["law"] == json.loads(manifest)["law"] == "../laws/law.json"
+    dest = tmp_path / "elsewhere" / "lawfile"
+    committed_copy(out, dest)
+    shutil.copytree(laws, tmp_path / "elsewhere" / "laws")
+    shutil.rmtree(out)
+    shutil.rmtree(laws)
+    r = report_cli(dest)
+    assert r.returncode == 0, r.stderr
+    assert "law.json" in (dest / "report.md").read_text()  # the comparison law the report names
 
 
 def test_the_readme_lists_what_is_committed_and_the_ignore_file_what_is_not():

@@ -88,20 +88,24 @@ def read_manifest(out) -> dict:
         raise ValueError(f"{path}: unreadable ({err})") from None
     manifest = check_manifest(manifest, path)
     manifest["law"] = resolved_path(manifest["law"], out)
-    _map_prediction_files(manifest["config"], resolved_path, out)
+    _map_files(manifest["config"], resolved_path, out)
     return manifest
 
 
 def recorded_config(config: dict, out) -> dict:
-    """A copy of a resolved campaign config with the files its prediction names (contrast laws, evidence drags) as
-    ``recorded_path`` records them: what the manifest stores and the report prints, free of this checkout's
-    absolute paths."""
-    return _map_prediction_files(json.loads(json.dumps(config)), recorded_path, out)
+    """A copy of a resolved campaign config with the files it names (a law file as campaign.law, contrast laws,
+    evidence drags) as ``recorded_path`` records them: what the manifest stores and the report prints, free of this
+    checkout's absolute paths."""
+    return _map_files(json.loads(json.dumps(config)), recorded_path, out)
 
 
-def _map_prediction_files(config: dict, convert, out) -> dict:
-    """``config`` with each file of its PREDICTION_FILE_KEYS lists replaced by ``convert(file, out)``, in place."""
-    prediction = config["campaign"]["prediction"]
+def _map_files(config: dict, convert, out) -> dict:
+    """``config`` with campaign.law and each file of its PREDICTION_FILE_KEYS lists replaced by
+    ``convert(file, out)``, in place."""
+    campaign = config["campaign"]
+    if "law" in campaign:
+        campaign["law"] = convert(campaign["law"], out)
+    prediction = campaign["prediction"]
     for key in PREDICTION_FILE_KEYS:
         if key in prediction:
             prediction[key] = [convert(p, out) for p in prediction[key]]

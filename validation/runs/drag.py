@@ -90,7 +90,10 @@ Outputs in ``out_dir`` (all written under a temporary name, then renamed):
   tiny negative means from noise clipped to 0, since a table holds magnitudes), ``drag_summary.json``,
   ``drag_law.png`` (``validation.analysis.figures.drag_law_figure``).
 - ``parts/``: one small file per finished drag, so an interrupted run resumes where it stopped (files of
-  another drag digest are ignored).
+  another drag digest are ignored); beside them ``<digest>_bed.json`` (the settled bed's surface height, packing
+  fraction and size) and ``<digest>_L<k>_setup.json`` (each length's burial: particles removed and left, time
+  step). With every part there, a run does no DEM work at all: no settling, no burial (a clone with the
+  committed parts regenerates every file above in seconds).
 
 No Taichi work happens at import; ``run_drag`` initialises ``dem.runtime`` (cfg.run.arch, cfg.run.threads) unless
 the process already has a runtime of that arch (then it uses that one; ``validation.runs.medium.ensure_runtime``).
@@ -357,6 +360,12 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
           "rest_se": np.zeros((factors.size, 6, 3))} if with_faces else None
     t_start = time.perf_counter()
 
+    def json_part(path, make):
+        """The record in a small JSON part; written first (atomically) by ``make()`` when it is not there."""
+        if not path.exists():
+            atomic_write_text(path, json.dumps(make(), indent=1) + "\n")
+        return json.loads(path.read_text())
+
     def part_done(path):
         if not path.exists():
             return False
@@ -365,12 +374,32 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
         with np.load(path) as z:  # a part of an engine without face forces is dragged again
             return (not with_faces or "face_mean" in z.files) and (not d.return_pass or "ret_mean" in z.files)
 
+    def setup_part(ki):
+        return parts / f"{digest}_L{ki}_setup.json"
+
+    def length_done(ki):
+        return (setup_part(ki).exists() and (not with_faces or (parts / f"{digest}_L{ki}_rest.npz").exists())
+                and all(part_done(parts / f"{digest}_L{ki}_U{si}_A{ai}.npz")
+                        for si in range(speeds.size) for ai in range(psi.size)))
+
     display = ProgressDisplay(enabled=None if progress else False, description="drag")
+    bed, bed_source = None, "parts"
+
+    def settled():
+        nonlocal bed, bed_source
+        if bed is None:
+            bed, from_cache = medium.settled_bed(cfg, cache=cache)
+            bed_source = "cache" if from_cache else "settled"
+        return bed
+
     try:
-        bed, from_cache = medium.settled_bed(cfg, cache=cache)
-        surface = float(bed.info["surface_height"])
-        packing = float(bed.info.get("packing_fraction", float("nan")))
-        dt_est = None
+        if not all(length_done(ki) for ki in range(factors.size)):
+            settled()
+        bed_info = json_part(parts / f"{digest}_bed.json", lambda: {
+            "surface_height": float(settled().info["surface_height"]),
+            "packing_fraction": float(settled().info.get("packing_fraction", float("nan"))),
+            "n_bed_particles": int(settled().n_particles)})
+        surface, packing = bed_info["surface_height"], bed_info["packing_fraction"]
         for ki, factor in enumerate(factors):
             half = link_half_extents(cfg, factor)
             centre = np.array([*start_xy(cfg), surface - cfg.robot.burial_depth - half[2]])
@@ -378,16 +407,17 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
                     if not part_done(parts / f"{digest}_L{ki}_U{si}_A{ai}.npz")]
             rest_part = parts / f"{digest}_L{ki}_rest.npz"
             setup = reader = None
-            if todo or (with_faces and not rest_part.exists()):
-                setup = medium.bury(cfg, bed, centre[None], np.eye(3)[None], half[None])
+            if todo or (with_faces and not rest_part.exists()) or not setup_part(ki).exists():
+                setup = medium.bury(cfg, settled(), centre[None], np.eye(3)[None], half[None])
                 snapshot = setup.state.to_numpy()
                 dt_est = setup.engine.dt
                 reader = face_force_reader(setup.engine) if with_faces else None
-                setup_info.append({"length_factor": float(factor), "removed_particles": setup.removed,
-                                   "n_particles": int(setup.state.n_particles), "dt": float(setup.engine.dt)})
                 total = sum(int(round(d.travel / (speeds[si] * dt_est))) for si, _ in todo) * (
                     2 if d.return_pass else 1)
                 display.start(0, total, setup.state.n_particles, dt=dt_est)
+            setup_info.append(json_part(setup_part(ki), lambda: {
+                "length_factor": float(factor), "removed_particles": setup.removed,
+                "n_particles": int(setup.state.n_particles), "dt": float(setup.engine.dt)}))
             if with_faces:
                 if not rest_part.exists():
                     rest_mean, rest_se = rest_face_forces(setup.engine, setup.state, centre, reader)
@@ -452,9 +482,8 @@ def run_drag(cfg, out_dir, cache=True, progress=True) -> dict:
 
     measured = {"psi": psi, "speed": speeds, "length_factor": factors, "mean": mean, "se": se, "drift": drift,
                 "faces": fm, "wake": wake, "series": series, "overlaps": overlaps, "setup": setup_info,
-                "surface_height": surface,
-                "packing_fraction": packing, "bed_from_cache": bool(from_cache),
-                "n_bed_particles": int(bed.n_particles), "wall_time_s": wall}
+                "surface_height": surface, "packing_fraction": packing, "bed_source": bed_source,
+                "n_bed_particles": bed_info["n_bed_particles"], "wall_time_s": wall}
     return analyse_and_write(cfg, out, measured)
 
 
@@ -465,8 +494,9 @@ def analyse_and_write(cfg, out, measured: dict) -> dict:
     speed (S,), length_factor (K,); mean, se, drift: {F_par, F_perp, F_lift} (K, S, A) [N]; faces: None or
     {mean, se (K, S, A, 6, 3), rest, rest_se (K, 6, 3), optional group_mean, group_se (K, S, A, 2, 3): the
     long faces' and the end faces' summed force, block-averaged as sums} [N, world]; series {(k, s, a): record}, overlaps
-    {(k, s, a): (mean, max)}, setup (list), surface_height, packing_fraction, bed_from_cache, n_bed_particles,
-    wall_time_s; optional wake (drag.return_pass): None or {mean, se, drift (K, S, A, 3): the return pass's
+    {(k, s, a): (mean, max)}, setup (list), surface_height, packing_fraction, bed_source ("settled", "cache" or
+    "parts": where this invocation's bed came from), n_bed_particles, wall_time_s (this invocation's); optional
+    wake (drag.return_pass): None or {mean, se, drift (K, S, A, 3): the return pass's
     (F_par, F_perp, F_lift) opposing the return motion [N], optional group_mean, group_se (K, S, A, 2, 3) [N,
     world]}; a series record may then hold ret_time, ret_travelled, ret_force."""
     m = measured
@@ -480,7 +510,7 @@ def analyse_and_write(cfg, out, measured: dict) -> dict:
     if m.get("wake") is not None:
         result["wake"] = wake_analysis(result, m["wake"])
     result.update({k: m[k] for k in ("series", "overlaps", "setup", "surface_height", "packing_fraction",
-                                     "bed_from_cache", "n_bed_particles", "wall_time_s")})
+                                     "bed_source", "n_bed_particles", "wall_time_s")})
     return _write_outputs(cfg, Path(out), result)
 
 
@@ -876,7 +906,7 @@ def _summary(cfg, res, provenance) -> dict:
            "law_F_par": law["F_par"].tolist(), "law_F_perp": law["F_perp"].tolist(),
            "law_se_F_par": law["se_F_par"].tolist(), "law_se_F_perp": law["se_F_perp"].tolist(),
            "surface_height": res["surface_height"], "packing_fraction": res["packing_fraction"],
-           "n_bed_particles": res["n_bed_particles"], "bed_from_cache": res["bed_from_cache"],
+           "n_bed_particles": res["n_bed_particles"], "bed_source": res["bed_source"],
            "setup": res["setup"], "wall_time_s": res["wall_time_s"],
            "steady_drift": {"max_relative": float(worst.max()),
                             "at": {"length_factor": float(res["length_factor"][np.unravel_index(worst.argmax(),
