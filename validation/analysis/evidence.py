@@ -17,7 +17,10 @@ Each assumption and the measure that tests it:
   the nominal cover, robot.burial_depth) and the far field's change since the bed settled;
 - walls: the least distance of a link corner to a side wall (``wall_clearance``) and the cycles the comparison kept;
 - support: the share of the held robot's weight the particles carry (``vertical``: the particles' mean upward force
-  over it plus the constraint's).
+  over it plus the constraint's);
+- the force law itself: the comparison law's forces along the DEM's own motion against the DEM's, link by link and
+  with the end faces apart (``validation.analysis.link_forces``): which links' forces the law misses, and whether
+  at the DEM's speed it would push the body forward (RFT swims faster) or hold it back.
 """
 
 from __future__ import annotations
@@ -48,7 +51,10 @@ def _get(d, *keys):
 def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
     """One dict per finished run of summary.csv's ``rows`` (with DEM values), from its summary.json; missing
     measures are None."""
+    from .compare import campaign_run_configs
+
     by_index = {e["index"]: e for e in manifest["runs"]}
+    configs = campaign_run_configs(manifest)
     found = []
     for row in rows:
         if row.get("status") != "finished" or not row.get("dem_x"):
@@ -63,6 +69,7 @@ def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
         up, held = vertical.get("mean_particle_force_z"), vertical.get("mean_constraint_force_z")
         found.append({
             "index": int(row["index"]), "label": row["label"],
+            "forces": _link_forces(out / entry["dir"], manifest, configs.get(int(row["index"]))),
             "dem_over_rft_x": _num(row.get("dem_over_rft_x")), "dem_over_rft_theta": _num(row.get("dem_over_rft_theta")),
             "inertial_number": s.get("inertial_number"),
             "wall_clearance_diameters": _get(s, "wall_clearance", "diameters", "min"),
@@ -72,6 +79,21 @@ def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
             "particle_weight_share": up / (up + held) if up is not None and held is not None and up + held > 0
             else None})
     return found
+
+
+def _link_forces(run_directory: Path, manifest: dict, cfg: dict | None) -> dict | None:
+    """``link_forces.link_force_evidence`` of a run (its expanded config ``cfg``) with its comparison law (None
+    without a config, a law or a record with per-face forces)."""
+    from rft_model.laws import load_law
+
+    from ..config import manifest_convergence
+    from .compare import _law_for
+    from .link_forces import link_force_evidence
+
+    if cfg is None or manifest.get("law") is None or not (Path(run_directory) / "swim.h5").exists():
+        return None
+    return link_force_evidence(run_directory, load_law(_law_for(cfg, manifest["law"])),
+                               3.0 * cfg["robot"]["link_length"], manifest_convergence(manifest).skip_cycles)
 
 
 def calibration_evidence(out: Path, evidence_drags=()) -> list[dict]:
@@ -119,6 +141,33 @@ def run_table(runs: list[dict]) -> list[list[str]]:
              _f(r["far_field_change"], "{:+.1f}", 1e3), _f(r["particle_weight_share"], "{:.0%}")] for r in runs]
 
 
+FORCE_TABLE = ("run", "k: DEM ~ k law", "residual", "law's net forward push at the DEM's motion, x k [N]",
+               "along-axis force, DEM / law x k [N]: back, middle, front",
+               "of it the end faces, DEM / law x k [N]: back, middle, front")
+
+
+def force_table(runs: list[dict]) -> list[list[str]]:
+    rows = []
+    for r in runs:
+        f = r.get("forces")
+        if not f:
+            continue
+        k, links = f["scale"], [f["links"][name] for name in ("back", "middle", "front")]
+        rows.append([f"{r['index']}: {r['label']}", f"{k:.3g}", f"{f['residual']:.2f}",
+                     f"{k * f['law_net_forward']:+.2f}",
+                     ", ".join(f"{li['dem_along']:.2f} / {k * li['law_along']:.2f}" for li in links),
+                     ", ".join(f"{li['dem_end_along']:.2f} / {k * li['law_end_along']:.2f}" for li in links)])
+    return rows
+
+
+FORCE_TEXT = ("The comparison law's forces along each run's own recorded motion (after the start-up cycles) beside "
+              "the DEM's, on each link's axes (module `validation.analysis.link_forces`): k is the least-squares "
+              "factor of DEM ~ k law (rate dependence would show here), the residual rms(DEM - k law) / rms(DEM). "
+              "The DEM's forces balance; where the law's do not at the DEM's motion, a positive net forward push "
+              "says that RFT's swimmer would go faster than the DEM, a negative one slower; the along-axis means "
+              "(negative: resisting the forward motion) say which links and faces make the difference.")
+
+
 def calibration_statements(cals: list[dict]) -> list[str]:
     said = []
     for c in cals:
@@ -154,6 +203,10 @@ def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
     if runs:
         lines += ["| " + " | ".join(RUN_TABLE) + " |", "|" + "---|" * len(RUN_TABLE)]
         lines += ["| " + " | ".join(cells) + " |" for cells in run_table(runs)] + [""]
+    forces = force_table(runs)
+    if forces:
+        lines += [FORCE_TEXT, "", "| " + " | ".join(FORCE_TABLE) + " |", "|" + "---|" * len(FORCE_TABLE)]
+        lines += ["| " + " | ".join(cells) + " |" for cells in forces] + [""]
     lines += [f"- {s}" for s in calibration_statements(cals)]
     return lines + ([""] if cals else [])
 
@@ -167,5 +220,11 @@ def html_section(out: Path, manifest: dict, rows) -> str:
     head = "".join(f"<th>{esc(c)}</th>" for c in RUN_TABLE)
     body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in run_table(runs))
     said = "".join(f"<li>{esc(s)}</li>" for s in calibration_statements(cals))
+    forces = force_table(runs)
+    force_html = ""
+    if forces:
+        fhead = "".join(f"<th>{esc(c)}</th>" for c in FORCE_TABLE)
+        fbody = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in forces)
+        force_html = f"<p>{esc(FORCE_TEXT)}</p><table border='1'><tr>{fhead}</tr>{fbody}</table>"
     return (f"<h2>Evidence: how far each run is from what RFT assumes</h2><table border='1'><tr>{head}</tr>{body}"
-            f"</table><ul>{said}</ul>")
+            f"</table>{force_html}<ul>{said}</ul>")
