@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .link_forces import LINK_NAMES
+
 
 def _load(path: Path) -> dict | None:
     try:
@@ -152,7 +154,7 @@ def force_table(runs: list[dict]) -> list[list[str]]:
         f = r.get("forces")
         if not f:
             continue
-        k, links = f["scale"], [f["links"][name] for name in ("back", "middle", "front")]
+        k, links = f["scale"], [f["links"][name] for name in LINK_NAMES]
         rows.append([f"{r['index']}: {r['label']}", f"{k:.3g}", f"{f['residual']:.2f}",
                      f"{k * f['law_net_forward']:+.2f}",
                      ", ".join(f"{li['dem_along']:.2f} / {k * li['law_along']:.2f}" for li in links),
@@ -189,6 +191,10 @@ def _evidence_drags(manifest: dict) -> list:
                 or [])
 
 
+def _markdown_table(head, rows) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
 def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
     runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out, _evidence_drags(manifest))
     if not runs and not cals:
@@ -201,12 +207,10 @@ def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
              "surface over the middle link at the end against the nominal cover, and the share of the held "
              "robot's weight the particles carry.", ""]
     if runs:
-        lines += ["| " + " | ".join(RUN_TABLE) + " |", "|" + "---|" * len(RUN_TABLE)]
-        lines += ["| " + " | ".join(cells) + " |" for cells in run_table(runs)] + [""]
+        lines += _markdown_table(RUN_TABLE, run_table(runs)) + [""]
     forces = force_table(runs)
     if forces:
-        lines += [FORCE_TEXT, "", "| " + " | ".join(FORCE_TABLE) + " |", "|" + "---|" * len(FORCE_TABLE)]
-        lines += ["| " + " | ".join(cells) + " |" for cells in forces] + [""]
+        lines += [FORCE_TEXT, ""] + _markdown_table(FORCE_TABLE, forces) + [""]
     lines += [f"- {s}" for s in calibration_statements(cals)]
     return lines + ([""] if cals else [])
 
@@ -217,14 +221,12 @@ def html_section(out: Path, manifest: dict, rows) -> str:
     runs, cals = run_evidence(out, manifest, rows), calibration_evidence(out, _evidence_drags(manifest))
     if not runs and not cals:
         return ""
-    head = "".join(f"<th>{esc(c)}</th>" for c in RUN_TABLE)
-    body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in run_table(runs))
+    def table(head, rows):
+        cells = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in row) + "</tr>" for row in rows)
+        return "<table border='1'><tr>" + "".join(f"<th>{esc(c)}</th>" for c in head) + f"</tr>{cells}</table>"
+
     said = "".join(f"<li>{esc(s)}</li>" for s in calibration_statements(cals))
     forces = force_table(runs)
-    force_html = ""
-    if forces:
-        fhead = "".join(f"<th>{esc(c)}</th>" for c in FORCE_TABLE)
-        fbody = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>" for cells in forces)
-        force_html = f"<p>{esc(FORCE_TEXT)}</p><table border='1'><tr>{fhead}</tr>{fbody}</table>"
-    return (f"<h2>Evidence: how far each run is from what RFT assumes</h2><table border='1'><tr>{head}</tr>{body}"
-            f"</table>{force_html}<ul>{said}</ul>")
+    force_html = f"<p>{esc(FORCE_TEXT)}</p>{table(FORCE_TABLE, forces)}" if forces else ""
+    return (f"<h2>Evidence: how far each run is from what RFT assumes</h2>{table(RUN_TABLE, run_table(runs))}"
+            f"{force_html}<ul>{said}</ul>")

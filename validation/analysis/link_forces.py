@@ -38,15 +38,17 @@ def law_link_forces(law, alpha, alpha_dot, xi, body_length: float) -> dict:
     """The law's force on each link along a motion, on each link's own axes [N].
 
     alpha, alpha_dot (T, 2) [rad, rad/s]; xi (T, 3): the middle-link frame's velocity (m/s, m/s, rad/s), its
-    components in that frame; body_length [m]. Returns {"total", "end"} (T, 3 links, 2: along, across) and
+    components in that frame; body_length [m]. Returns {"total", "end"} (T, 3 links, 2: along, across),
     "body" (T, 3 links, 3): the force (x, y) and torque in the middle-link frame (torque in N m about each link's
-    midpoint)."""
-    from rft_model.balance import link_wrenches
+    midpoint), and "tangent", "normal" (T, 3 links, 2): each link's unit axes in that frame."""
+    from rft_model.balance import link_motion, link_wrenches
 
     from .compare import side_law
 
     alpha, alpha_dot = np.asarray(alpha, float), np.asarray(alpha_dot, float)
-    xi_bl, t, n = _link_axes(alpha, alpha_dot, xi, body_length)
+    xi_bl = np.asarray(xi, float).copy()
+    xi_bl[..., :2] /= body_length  # the balance works in body lengths
+    _, t, n, *_ = link_motion(alpha, alpha_dot, xi_bl)
 
     def on_links(w):
         return np.stack([(w[..., :2] * t).sum(-1), (w[..., :2] * n).sum(-1)], -1) * body_length
@@ -56,17 +58,7 @@ def law_link_forces(law, alpha, alpha_dot, xi, body_length: float) -> dict:
     side = side_law(law)
     end = total - on_links(link_wrenches(side, alpha, alpha_dot, xi_bl)) if side is not None else np.zeros_like(total)
     body = np.concatenate([wrench[..., :2] * body_length, wrench[..., 2:] * body_length ** 2], -1)
-    return {"total": total, "end": end, "body": body}
-
-
-def _link_axes(alpha, alpha_dot, xi, body_length: float):
-    """(xi in body lengths, each link's unit tangent and normal (T, 3, 2) in the middle-link frame)."""
-    from rft_model.balance import link_motion
-
-    xi_bl = np.asarray(xi, float).copy()
-    xi_bl[..., :2] /= body_length  # the balance works in body lengths
-    _, t, n, *_ = link_motion(alpha, alpha_dot, xi_bl)
-    return xi_bl, t, n
+    return {"total": total, "end": end, "body": body, "tangent": t, "normal": n}
 
 
 def fit_scale(dem, law) -> tuple[float, float]:
@@ -97,7 +89,7 @@ def link_force_evidence(run_directory, law, body_length: float, skip_cycles: int
     model = law_link_forces(law, alpha, alpha_dot, xi, body_length)
     k, residual = fit_scale(dem_total, model["total"])
     # the DEM's net force on the body along the middle link's axis: each link's along/across back to that frame
-    _, t, n = _link_axes(alpha, alpha_dot, xi, body_length)
+    t, n = model["tangent"], model["normal"]
     dem_body_x = dem_total[..., 0] * t[..., 0] + dem_total[..., 1] * n[..., 0]
     return {"samples": int(keep.sum()), "skip_cycles": int(skip_cycles), "body_length": body_length,
             "scale": k, "residual": residual,
