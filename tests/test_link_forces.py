@@ -92,6 +92,11 @@ def test_evidence_of_a_record_the_law_made_itself(law, tmp_path):
     assert e["scale"] == pytest.approx(2.0, rel=1e-9) and e["residual"] == pytest.approx(0.0, abs=1e-9)
     scale = np.max(np.abs(f["total"]))
     assert abs(e["law_net_forward"]) < 1e-6 * scale and abs(e["dem_net_forward"]) < 1e-6 * scale
+    split = e["forward"]  # by faces, the record's are twice the law's; the law's parts sum to its net push
+    assert split["dem_side"] == pytest.approx(2 * split["law_side"], rel=1e-9)
+    assert split["dem_end"] == pytest.approx(2 * split["law_end"], rel=1e-9)
+    assert split["law_side"] + split["law_end"] == pytest.approx(e["law_net_forward"], abs=1e-9 * scale)
+    assert split["law_end"] < 0 < split["law_side"]  # the long faces push the swimmer, the end faces hold it back
     for i, name in enumerate(("back", "middle", "front")):
         link = e["links"][name]
         assert link["dem_along"] == pytest.approx(2 * link["law_along"], rel=1e-9)

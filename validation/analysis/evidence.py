@@ -144,6 +144,8 @@ def run_table(runs: list[dict]) -> list[list[str]]:
 
 
 FORCE_TABLE = ("run", "k: DEM ~ k law", "residual", "law's net forward push at the DEM's motion, x k [N]",
+               "forward push of the long faces / end faces [N]: DEM; law x k",
+               "law x k with the DEM's end faces: net push [N]",
                "along-axis force, DEM / law x k [N]: back, middle, front",
                "of it the end faces, DEM / law x k [N]: back, middle, front")
 
@@ -154,9 +156,11 @@ def force_table(runs: list[dict]) -> list[list[str]]:
         f = r.get("forces")
         if not f:
             continue
-        k, links = f["scale"], [f["links"][name] for name in LINK_NAMES]
+        k, links, fw = f["scale"], [f["links"][name] for name in LINK_NAMES], f["forward"]
         rows.append([f"{r['index']}: {r['label']}", f"{k:.3g}", f"{f['residual']:.2f}",
                      f"{k * f['law_net_forward']:+.2f}",
+                     f"{fw['dem_side']:+.2f} / {fw['dem_end']:+.2f}; {k * fw['law_side']:+.2f} / {k * fw['law_end']:+.2f}",
+                     f"{k * fw['law_side'] + fw['dem_end']:+.2f}",
                      ", ".join(f"{li['dem_along']:.2f} / {k * li['law_along']:.2f}" for li in links),
                      ", ".join(f"{li['dem_end_along']:.2f} / {k * li['law_end_along']:.2f}" for li in links)])
     return rows
@@ -166,8 +170,11 @@ FORCE_TEXT = ("The comparison law's forces along each run's own recorded motion 
               "the DEM's, on each link's axes (module `validation.analysis.link_forces`): k is the least-squares "
               "factor of DEM ~ k law (rate dependence would show here), the residual rms(DEM - k law) / rms(DEM). "
               "The DEM's forces balance; where the law's do not at the DEM's motion, a positive net forward push "
-              "says that RFT's swimmer would go faster than the DEM, a negative one slower; the along-axis means "
-              "(negative: resisting the forward motion) say which links and faces make the difference.")
+              "says that RFT's swimmer would go faster than the DEM, a negative one slower. That push split by faces "
+              "(along the middle link's axis, summed over the links: the long faces' thrust, the end faces' "
+              "resistance), and what is left of it when the law's end faces are replaced by the DEM's, say how much "
+              "of the miss is in each; the along-axis means per link (negative: resisting the forward motion) say "
+              "which links make the difference.")
 
 
 def calibration_statements(cals: list[dict]) -> list[str]:

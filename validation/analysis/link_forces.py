@@ -18,7 +18,11 @@ What it gives per run (``link_force_evidence``):
 - ``law_net_forward``: the mean of the law's net force along the middle link's axis (body x) over the DEM's motion
   [N]. The DEM's own forces balance (up to the robot's small inertia: ``dem_net_forward``), so a positive value says
   that at the speed the DEM swims the law still pushes forward: RFT's swimmer would swim faster than the DEM, and the
-  links whose means differ most say where.
+  links whose means differ most say where;
+- ``forward``: that push split by faces, the time-mean along body x of the long faces' ("side") and the end faces'
+  ("end") force summed over the links, DEM and law: ``dem_side + dem_end`` is ``dem_net_forward``, ``law_side +
+  law_end`` is ``law_net_forward``. Swapping one part of k law for the DEM's (``k law_side + dem_end``: the law with
+  the DEM's end faces) says how much of the law's excess push each part makes.
 
 Forces are in N: the law's per-length forces times lengths in metres (body length = 3 x robot.link_length).
 """
@@ -88,13 +92,19 @@ def link_force_evidence(run_directory, law, body_length: float, skip_cycles: int
     dem_total, dem_end = faces.sum(2), faces[:, :, :2].sum(2)
     model = law_link_forces(law, alpha, alpha_dot, xi, body_length)
     k, residual = fit_scale(dem_total, model["total"])
-    # the DEM's net force on the body along the middle link's axis: each link's along/across back to that frame
     t, n = model["tangent"], model["normal"]
-    dem_body_x = dem_total[..., 0] * t[..., 0] + dem_total[..., 1] * n[..., 0]
+
+    def forward(on_links):
+        """The time-mean of the links' summed force along the middle link's axis (body x) [N]: each link's
+        (along, across) back to that frame."""
+        return float((on_links[..., 0] * t[..., 0] + on_links[..., 1] * n[..., 0]).sum(-1).mean())
+
+    split = {"dem_side": forward(dem_total - dem_end), "dem_end": forward(dem_end),
+             "law_side": forward(model["total"] - model["end"]), "law_end": forward(model["end"])}
     return {"samples": int(keep.sum()), "skip_cycles": int(skip_cycles), "body_length": body_length,
             "scale": k, "residual": residual,
             "law_net_forward": float(model["body"][..., 0].sum(-1).mean()),
-            "dem_net_forward": float(dem_body_x.sum(-1).mean()),
+            "dem_net_forward": split["dem_side"] + split["dem_end"], "forward": split,
             "links": {name: {"dem_along": float(dem_total[:, i, 0].mean()),
                              "law_along": float(model["total"][:, i, 0].mean()),
                              "dem_end_along": float(dem_end[:, i, 0].mean()),
