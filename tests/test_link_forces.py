@@ -1,5 +1,6 @@
 """validation.analysis.link_forces: a law's forces along a recorded motion, against the record's own."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import pytest
 from rft_model.balance import solve_body_velocity
 from rft_model.laws import load_law
 from swimmer.gaits import make_gait
-from validation.analysis.link_forces import fit_scale, law_link_forces, link_force_evidence
+from validation.analysis.link_forces import fit_scale, law_link_forces, link_force_evidence, outer_face_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 LAW = ROOT / "results" / "validation" / "drag_paper_link" / "drag_law_v2.json"  # side law + end faces
@@ -111,3 +112,40 @@ def test_no_face_record_no_evidence(law, tmp_path):
     with h5py.File(d / "swim.h5", "w") as f:
         f.create_group("record")["step"] = np.arange(5)
     assert link_force_evidence(d, law, BODY_LENGTH) is None
+
+
+def test_outer_faces_of_a_record_the_law_made_itself(law, tmp_path):
+    """A record that starts at rest (resting pressure 0.6 N on every outer face) and then carries, on the head and
+    the tail, the law's normal force plus that rest: the DEM's and the law's (plus rest) normal forces agree sample
+    by sample; and the angles are those of the faces' own velocities."""
+    alpha, alpha_dot, xi = rft_motion(law, n=32)
+    alpha = np.concatenate([alpha[:1], alpha])
+    alpha_dot = np.concatenate([np.zeros((1, 2)), alpha_dot])
+    xi = np.concatenate([np.zeros((1, 3)), xi])
+    rest = 0.6
+    ends = law_link_forces(dataclasses.replace(law, side=None), alpha, alpha_dot, xi, BODY_LENGTH)  # end faces only
+    faces = np.zeros((len(alpha), 3, 6, 3))
+    faces[:, 2, 1, 0] = ends["total"][:, 2, 0] - rest  # the head (+x face): compression pushes it back along -x
+    faces[:, 0, 0, 0] = ends["total"][:, 0, 0] + rest  # the tail (-x face): pushed along +x
+    faces[0] = 0.0
+    faces[0, 2, 1, 0], faces[0, 0, 0, 0] = -rest, rest
+    write_run(tmp_path / "run", alpha, alpha_dot, xi, faces, steps_per_cycle=10)
+    s = outer_face_samples(tmp_path / "run", law, BODY_LENGTH, skip_cycles=1)
+    for name in ("head", "tail"):
+        assert s[name]["rest"] == pytest.approx(rest)
+        np.testing.assert_allclose(s[name]["dem"], s[name]["law"], rtol=1e-9, atol=1e-12)
+        assert np.all((s[name]["phi_deg"] >= 0) & (s[name]["phi_deg"] <= 180))
+    assert np.mean(s["head"]["dem"]) > rest > np.mean(s["tail"]["dem"])  # the head leads, the tail trails
+
+
+def test_outer_face_angles_of_a_straight_body_moving_forward(law, tmp_path):
+    """alpha = 0, the body moving along +x: the head is pushed straight in (phi = 0), the tail pulled out (180)."""
+    n = 4
+    alpha, alpha_dot = np.zeros((n, 2)), np.zeros((n, 2))
+    xi = np.tile([0.04, 0.0, 0.0], (n, 1))
+    write_run(tmp_path / "run", alpha, alpha_dot, xi, np.zeros((n, 3, 6, 3)), steps_per_cycle=10)
+    s = outer_face_samples(tmp_path / "run", law, BODY_LENGTH, skip_cycles=0)
+    np.testing.assert_allclose(s["head"]["phi_deg"], 0.0, atol=1e-9)
+    np.testing.assert_allclose(s["tail"]["phi_deg"], 180.0, atol=1e-9)
+    np.testing.assert_allclose(s["head"]["speed"], 0.04, rtol=1e-12)
+    assert s["head"]["rest"] is None  # the record does not start at rest

@@ -83,19 +83,48 @@ def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
     return found
 
 
-def _link_forces(run_directory: Path, manifest: dict, cfg: dict | None) -> dict | None:
-    """``link_forces.link_force_evidence`` of a run (its expanded config ``cfg``) with its comparison law (None
-    without a config, a law or a record with per-face forces)."""
+def _with_law(evaluate, run_directory: Path, manifest: dict, cfg: dict | None):
+    """``evaluate(run_directory, law, body_length, skip_cycles)`` of a run (its expanded config ``cfg``) with its
+    comparison law; None without a config, a law or a record."""
     from rft_model.laws import load_law
 
     from ..config import manifest_convergence
     from .compare import _law_for
-    from .link_forces import link_force_evidence
 
     if cfg is None or manifest.get("law") is None or not (Path(run_directory) / "swim.h5").exists():
         return None
-    return link_force_evidence(run_directory, load_law(_law_for(cfg, manifest["law"])),
-                               3.0 * cfg["robot"]["link_length"], manifest_convergence(manifest).skip_cycles)
+    return evaluate(run_directory, load_law(_law_for(cfg, manifest["law"])), 3.0 * cfg["robot"]["link_length"],
+                    manifest_convergence(manifest).skip_cycles)
+
+
+def _link_forces(run_directory: Path, manifest: dict, cfg: dict | None) -> dict | None:
+    """``link_forces.link_force_evidence`` of a run with its comparison law (None without a config, a law or a
+    record with per-face forces)."""
+    from .link_forces import link_force_evidence
+    return _with_law(link_force_evidence, run_directory, manifest, cfg)
+
+
+def draw_outer_faces(out: Path, manifest: dict, rows, out_dir, fmt="png") -> Path | None:
+    """The outer end faces' figure (``figures.outer_face_figure``) over every finished run of summary.csv's
+    ``rows`` with a per-face record and a law with end faces; None where there is no such run."""
+    from .compare import campaign_run_configs
+    from .figures import outer_face_figure
+    from .link_forces import outer_face_samples
+
+    by_index = {e["index"]: e for e in manifest["runs"]}
+    configs = campaign_run_configs(manifest)
+    samples = {}
+    for row in rows:
+        if row.get("status") != "finished" or not row.get("dem_x") or int(row["index"]) not in by_index:
+            continue
+        found = _with_law(outer_face_samples, out / by_index[int(row["index"])]["dir"], manifest,
+                          configs.get(int(row["index"])))
+        if found is not None:
+            samples[row["label"]] = found
+    if not samples:
+        return None
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    return outer_face_figure(samples, out_dir, fmt)
 
 
 def calibration_evidence(out: Path, evidence_drags=()) -> list[dict]:
@@ -146,6 +175,8 @@ def run_table(runs: list[dict]) -> list[list[str]]:
 FORCE_TABLE = ("run", "k: DEM ~ k law", "residual", "law's net forward push at the DEM's motion, x k [N]",
                "forward push of the long faces / end faces [N]: DEM; law x k",
                "law x k with the DEM's end faces: net push [N]",
+               "outer end faces' normal force where they spend most of the cycle, DEM / law + rest [N]: head "
+               "sliding (phi 60-90 deg), tail (90-120 deg)",
                "along-axis force, DEM / law x k [N]: back, middle, front",
                "of it the end faces, DEM / law x k [N]: back, middle, front")
 
@@ -161,9 +192,18 @@ def force_table(runs: list[dict]) -> list[list[str]]:
                      f"{k * f['law_net_forward']:+.2f}",
                      f"{fw['dem_side']:+.2f} / {fw['dem_end']:+.2f}; {k * fw['law_side']:+.2f} / {k * fw['law_end']:+.2f}",
                      f"{k * fw['law_side'] + fw['dem_end']:+.2f}",
+                     _outer_faces_cell(f.get("outer_faces")),
                      ", ".join(f"{li['dem_along']:.2f} / {k * li['law_along']:.2f}" for li in links),
                      ", ".join(f"{li['dem_end_along']:.2f} / {k * li['law_end_along']:.2f}" for li in links)])
     return rows
+
+
+def _outer_faces_cell(outer: dict | None) -> str:
+    if not outer:
+        return ""
+    return ", ".join(f"{name} {_f(outer[name]['dem'], '{:.2f}')} / {_f(outer[name]['law'], '{:.2f}')} "
+                     f"({outer[name]['share']:.0%} of the samples, {_f(outer[name]['speed'], '{:.2f}')} m/s)"
+                     for name in ("head", "tail"))
 
 
 FORCE_TEXT = ("The comparison law's forces along each run's own recorded motion (after the start-up cycles) beside "
@@ -174,7 +214,11 @@ FORCE_TEXT = ("The comparison law's forces along each run's own recorded motion 
               "(along the middle link's axis, summed over the links: the long faces' thrust, the end faces' "
               "resistance), and what is left of it when the law's end faces are replaced by the DEM's, say how much "
               "of the miss is in each; the along-axis means per link (negative: resisting the forward motion) say "
-              "which links make the difference.")
+              "which links make the difference. The outer end faces' normal force (compressive) is the DEM's beside "
+              "the law's at its calibration speed (not x k) plus the DEM's own force on that face at rest; "
+              "figure outer_faces shows it against the angle phi of the face's velocity from its outward normal "
+              "(in a swim the angle and the speed go together: a face slides fastest, and is pushed straight in only "
+              "where its sweep turns).")
 
 
 def calibration_statements(cals: list[dict]) -> list[str]:

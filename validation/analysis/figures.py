@@ -365,3 +365,29 @@ def draw_campaign_figures(data, out_dir, fmt="png"):
     if digests:
         paths.append(campaign_agreement_figure(data, out_dir, fmt))
     return paths
+
+
+def outer_face_figure(samples_by_run: dict, out_dir, fmt="png"):
+    """The head's and the tail's normal force against the angle phi of the face's velocity from its outward normal
+    (``validation.analysis.link_forces.outer_face_samples``): every run's DEM samples as dots, and over all runs
+    pooled the DEM's and the law's (plus the resting force) means in 10 deg bins. samples_by_run: {label: samples}."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    edges = np.arange(0.0, 181.0, 10.0)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    for name, colour in (("head", "C3"), ("tail", "C0")):
+        pooled = {k: np.concatenate([s[name][k] for s in samples_by_run.values()]) for k in ("phi_deg", "dem", "law")}
+        ax.plot(pooled["phi_deg"], pooled["dem"], ".", ms=2, color=colour, alpha=0.15)
+        which = np.digitize(pooled["phi_deg"], edges) - 1
+        filled = [b for b in range(len(centres)) if np.any(which == b)]
+        for key, style, what in (("dem", "o-", "DEM"), ("law", "s--", "law + rest")):
+            ax.plot(centres[filled], [pooled[key][which == b].mean() for b in filled], style, color=colour, ms=4,
+                    label=f"{name}: {what}")
+        rests = [s[name]["rest"] for s in samples_by_run.values() if s[name]["rest"] is not None]
+        if rests:
+            ax.axhline(float(np.mean(rests)), color=colour, lw=0.7, ls=":")
+    ax.set(xlabel=r"$\varphi$: face velocity from its outward normal (deg; 0 pushed in, 90 sliding, 180 pulled out)",
+           ylabel="normal force, compressive (N)", xlim=(0, 180))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(f"Outer end faces along the DEM's motion ({len(samples_by_run)} runs; dotted: at rest)", fontsize=9)
+    return _save_as(fig, out_dir, "outer_faces", fmt)

@@ -204,6 +204,9 @@ def report_campaign(out_dir) -> dict:
     if outputs["figures"]:
         figures = draw_campaign_figures(load_comparison(result["comparison"]), out / "comparison" / "figures",
                                         outputs["figure_format"])
+        faces = evidence.draw_outer_faces(out, manifest, read_summary_csv(result["csv"]),
+                                          out / "comparison" / "figures", outputs["figure_format"])
+        figures += [faces] if faces is not None else []
     swims = draw_swims(out, manifest, result["csv"]) if outputs["figures"] else []
     from .convergence import write_convergence
     conv = write_convergence(out, outputs["figure_format"], figures=outputs["figures"])  # None: no study groups
