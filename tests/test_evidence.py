@@ -124,3 +124,20 @@ def test_evidence_drags_are_checked_when_the_config_loads_and_recorded_beside_th
     assert recorded_config(manifest["config"], out) == json.loads((out / "campaign.json").read_text())["config"]
     block = _markdown(manifest, [], [], out).split("## Campaign config")[1]
     assert "../../drag_wake/drag_summary.json" in block and str(tmp_path) not in block
+
+
+def test_force_statement_attributes_the_excess_push_and_picks_the_base():
+    """k = 0.5 and a law pushing 2 N (1 N x k) whose long faces give 3 N (1.5 N x k): with the DEM's end faces
+    (-1.2 N) the push left is 0.3 N, so the end faces make 70 % of the excess; a study's base run is the one
+    described, wherever it stands in the list."""
+    def run(index, label, dem_end):
+        return {"index": index, "label": label,
+                "forces": {"scale": 0.5, "law_net_forward": 2.0,
+                           "forward": {"law_side": 3.0, "law_end": -1.0, "dem_side": 1.2, "dem_end": dem_end},
+                           "outer_faces": {"head": {"phi_deg": [60.0, 90.0], "share": 0.9, "speed": 0.3,
+                                                    "dem": 2.0, "law": 1.3, "rest": 0.6}}}}
+    said = evidence.force_statement([run(1, "circle.seeds bed.seed=1", -1.5), run(0, "circle.base", -1.2)])
+    assert said.startswith("Run 0 (circle.base)")
+    assert "+1.00 N forward" in said and "+0.30 N" in said and "make 70% of the excess" in said
+    assert "2.00 N in the DEM, 1.30 N by the law plus rest" in said
+    assert evidence.force_statement([{"index": 0, "label": "a", "forces": None}]) is None

@@ -206,6 +206,30 @@ def _outer_faces_cell(outer: dict | None) -> str:
                      for name in ("head", "tail"))
 
 
+def force_statement(runs: list[dict]) -> str | None:
+    """The force evidence of one run in words: how much of the law's excess forward push (x k) the end faces make
+    (the push left with the DEM's end faces in place of the law's), and the head's normal force where it slides.
+    The run: the first whose label ends in ".base" (a study's base), else the first with forces."""
+    with_forces = [r for r in runs if r.get("forces")]
+    if not with_forces:
+        return None
+    r = next((r for r in with_forces if r["label"].split(" ")[0].endswith(".base")), with_forces[0])
+    f, fw = r["forces"], r["forces"]["forward"]
+    k = f["scale"]
+    push, left = k * f["law_net_forward"], k * fw["law_side"] + fw["dem_end"]
+    said = (f"Run {r['index']} ({r['label']}): at the DEM's motion the law (x k = {k:.2f}) pushes {push:+.2f} N "
+            f"forward; with the DEM's end faces in place of its own, {left:+.2f} N")
+    if push > 0:
+        said += (f": the end faces make {1 - left / push:.0%} of the excess, the long faces' thrust the rest "
+                 f"(law x k {k * fw['law_side']:.2f} N, DEM {fw['dem_side']:.2f} N)")
+    head = (f.get("outer_faces") or {}).get("head")
+    if head and head["dem"] is not None:
+        said += (f". The head, sliding (phi {head['phi_deg'][0]:g}-{head['phi_deg'][1]:g} deg, {head['share']:.0%} "
+                 f"of the samples, {head['speed']:.2f} m/s): {head['dem']:.2f} N in the DEM, {head['law']:.2f} N "
+                 f"by the law plus rest")
+    return said + "."
+
+
 FORCE_TEXT = ("The comparison law's forces along each run's own recorded motion (after the start-up cycles) beside "
               "the DEM's, on each link's axes (module `validation.analysis.link_forces`): k is the least-squares "
               "factor of DEM ~ k law (rate dependence would show here), the residual rms(DEM - k law) / rms(DEM). "
@@ -262,6 +286,7 @@ def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
     forces = force_table(runs)
     if forces:
         lines += [FORCE_TEXT, ""] + _markdown_table(FORCE_TABLE, forces) + [""]
+        lines += [f"- {force_statement(runs)}"]
     lines += [f"- {s}" for s in calibration_statements(cals)]
     return lines + ([""] if cals else [])
 
@@ -278,6 +303,7 @@ def html_section(out: Path, manifest: dict, rows) -> str:
 
     said = "".join(f"<li>{esc(s)}</li>" for s in calibration_statements(cals))
     forces = force_table(runs)
-    force_html = f"<p>{esc(FORCE_TEXT)}</p>{table(FORCE_TABLE, forces)}" if forces else ""
+    force_html = (f"<p>{esc(FORCE_TEXT)}</p>{table(FORCE_TABLE, forces)}<p>{esc(force_statement(runs))}</p>"
+                  if forces else "")
     return (f"<h2>Evidence: how far each run is from what RFT assumes</h2>{table(RUN_TABLE, run_table(runs))}"
             f"{force_html}<ul>{said}</ul>")
