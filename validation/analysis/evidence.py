@@ -190,7 +190,8 @@ def force_table(runs: list[dict]) -> list[list[str]]:
         k, links, fw = f["scale"], [f["links"][name] for name in LINK_NAMES], f["forward"]
         rows.append([f"{r['index']}: {r['label']}", f"{k:.3g}", f"{f['residual']:.2f}",
                      f"{k * f['law_net_forward']:+.2f}",
-                     f"{fw['dem_side']:+.2f} / {fw['dem_end']:+.2f}; {k * fw['law_side']:+.2f} / {k * fw['law_end']:+.2f}",
+                     f"{fw['dem_side']:+.2f} / {fw['dem_end']:+.2f}; "
+                     f"{k * fw['law_side']:+.2f} / {k * fw['law_end']:+.2f}",
                      f"{k * fw['law_side'] + fw['dem_end']:+.2f}",
                      _outer_faces_cell(f.get("outer_faces")),
                      ", ".join(f"{li['dem_along']:.2f} / {k * li['law_along']:.2f}" for li in links),

@@ -113,12 +113,14 @@ def outer_face_samples(run_directory, law, body_length: float, skip_cycles: int 
     each {"phi_deg" (T,), "speed" (T,) [m/s], "dem" (T,) [N, compressive > 0], "law" (T,) [N]: the law's normal
     force plus the resting one, "rest" [N]: the DEM's at rest (None: the record does not start at rest; then
     "law" is the law's excess alone)}. None without a per-face record or where the law has no end faces."""
+    return _outer_faces(_read_record(run_directory, skip_cycles), law, body_length)
+
+
+def _outer_faces(record, law, body_length: float) -> dict | None:
+    """``outer_face_samples`` of a record read by ``_read_record``."""
     from rft_model.laws import LawWithEndFaces
 
-    if not isinstance(law, LawWithEndFaces) or law.end_face is None:
-        return None
-    record = _read_record(run_directory, skip_cycles)
-    if record is None:
+    if record is None or not isinstance(law, LawWithEndFaces) or law.end_face is None:
         return None
     alpha, alpha_dot, xi, faces, at_rest = record
     # the end faces alone, the inner ones shielded: the back link's end-face force is the tail's, the front's the head's
@@ -158,13 +160,13 @@ def link_force_evidence(run_directory, law, body_length: float, skip_cycles: int
     record = _read_record(run_directory, skip_cycles)
     if record is None:
         return None
+    outer = _outer_faces(record, law, body_length)
     alpha, alpha_dot, xi, faces, _ = record
     faces = faces[..., :2]  # (T, 3, 6, 2): along, across
     dem_total, dem_end = faces.sum(2), faces[:, :, :2].sum(2)
     model = law_link_forces(law, alpha, alpha_dot, xi, body_length)
     k, residual = fit_scale(dem_total, model["total"])
     t, n = model["tangent"], model["normal"]
-    outer = outer_face_samples(run_directory, law, body_length, skip_cycles)
 
     def forward(on_links):
         """The time-mean of the links' summed force along the middle link's axis (body x) [N]: each link's
