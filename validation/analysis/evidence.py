@@ -50,19 +50,24 @@ def _get(d, *keys):
     return d
 
 
-def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
-    """One dict per finished run of summary.csv's ``rows`` (with DEM values), from its summary.json; missing
-    measures are None."""
+def _finished_runs(manifest: dict, rows):
+    """(row, manifest entry, expanded config or None) of each finished run of summary.csv's ``rows`` with DEM
+    values and a manifest entry."""
     from .compare import campaign_run_configs
 
     by_index = {e["index"]: e for e in manifest["runs"]}
     configs = campaign_run_configs(manifest)
-    found = []
     for row in rows:
-        if row.get("status") != "finished" or not row.get("dem_x"):
-            continue
-        entry = by_index.get(int(row["index"]))
-        s = _load(out / entry["dir"] / "summary.json") if entry else None
+        if row.get("status") == "finished" and row.get("dem_x") and int(row["index"]) in by_index:
+            yield row, by_index[int(row["index"])], configs.get(int(row["index"]))
+
+
+def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
+    """One dict per finished run of summary.csv's ``rows`` (with DEM values), from its summary.json; missing
+    measures are None."""
+    found = []
+    for row, entry, cfg in _finished_runs(manifest, rows):
+        s = _load(out / entry["dir"] / "summary.json")
         if s is None:
             continue
         heave = s.get("surface_heave") or {}
@@ -71,7 +76,7 @@ def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
         up, held = vertical.get("mean_particle_force_z"), vertical.get("mean_constraint_force_z")
         found.append({
             "index": int(row["index"]), "label": row["label"],
-            "forces": _link_forces(out / entry["dir"], manifest, configs.get(int(row["index"]))),
+            "forces": _link_forces(out / entry["dir"], manifest, cfg),
             "dem_over_rft_x": _num(row.get("dem_over_rft_x")), "dem_over_rft_theta": _num(row.get("dem_over_rft_theta")),
             "inertial_number": s.get("inertial_number"),
             "wall_clearance_diameters": _get(s, "wall_clearance", "diameters", "min"),
@@ -107,18 +112,12 @@ def _link_forces(run_directory: Path, manifest: dict, cfg: dict | None) -> dict 
 def draw_outer_faces(out: Path, manifest: dict, rows, out_dir, fmt="png") -> Path | None:
     """The outer end faces' figure (``figures.outer_face_figure``) over every finished run of summary.csv's
     ``rows`` with a per-face record and a law with end faces; None where there is no such run."""
-    from .compare import campaign_run_configs
     from .figures import outer_face_figure
     from .link_forces import outer_face_samples
 
-    by_index = {e["index"]: e for e in manifest["runs"]}
-    configs = campaign_run_configs(manifest)
     samples = {}
-    for row in rows:
-        if row.get("status") != "finished" or not row.get("dem_x") or int(row["index"]) not in by_index:
-            continue
-        found = _with_law(outer_face_samples, out / by_index[int(row["index"])]["dir"], manifest,
-                          configs.get(int(row["index"])))
+    for row, entry, cfg in _finished_runs(manifest, rows):
+        found = _with_law(outer_face_samples, out / entry["dir"], manifest, cfg)
         if found is not None:
             samples[row["label"]] = found
     if not samples:
