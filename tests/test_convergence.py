@@ -232,6 +232,59 @@ def test_start_up_cycles_are_skipped_in_a_common_window(tmp_path):
     assert rows_by_group(c)["circle.stiffness.x2"]["effect"] == pytest.approx(0.053 / 0.050 - 1)
 
 
+def test_a_run_of_start_up_cycles_only_is_compared_over_the_start_up_window(tmp_path):
+    # the study's footprint run: one cycle (gait.cycles = skip), nothing after the start-up to compare; it is
+    # compared with the base's first cycle, beside the spread of the base's and its seeds' first cycles
+    values = dict(VALUES)
+    values["circle.base"] = per_cycle_x([0.060, 0.050, 0.052, 0.048])
+    values["circle.seeds bed.seed=1"] = per_cycle_x([0.063, 0.053])
+    values["circle.seeds bed.seed=2"] = per_cycle_x([0.057, 0.047])
+    values["circle.seeds bed.seed=3"] = per_cycle_x([0.060, 0.050])
+    values["circle.stiffness.x2"] = per_cycle_x([0.066, 0.053])       # start-up +10 %, after it +6 %
+    values["circle.footprint.x1.5"] = per_cycle_x([0.0618])           # start-up +3 %
+    values["circle.depth_below.x1.5"] = per_cycle_x([0.0654])         # start-up +9 %
+    text = FAKE + """
+[[campaign.groups]]
+name = "circle.footprint.x1.5"
+set = {{ "bed.length" = 0.75, "gait.cycles" = 1 }}
+[[campaign.groups]]
+name = "circle.depth_below.x1.5"
+set = {{ "bed.depth" = 0.15, "gait.cycles" = 1 }}
+"""
+    out, _ = fake_campaign(tmp_path, values, skip=1, text=text)
+    result = convergence.analyse(out)
+    c = result["studies"]["circle"]
+    su = c["noise"]["startup"]
+    startup_noise = np.std([0.060, 0.063, 0.057, 0.060], ddof=1) / 0.060   # 4.08 %: above the later window's
+    assert su["window_cycles"] == 1 and su["std_relative"] == pytest.approx(startup_noise, rel=1e-9)
+    assert c["noise"]["floor"] == pytest.approx(np.std([0.050, 0.053, 0.047, 0.050], ddof=1) / 0.05, rel=1e-9)
+    rows = rows_by_group(c)
+    foot, depth, stiff = rows["circle.footprint.x1.5"], rows["circle.depth_below.x1.5"], rows["circle.stiffness.x2"]
+    assert foot["window"] == "start-up" and foot["cycles_used"] == 1 and foot["base_value"] == pytest.approx(0.060)
+    assert foot["effect"] == pytest.approx(0.03) and foot["noise_floor"] == pytest.approx(startup_noise)
+    assert foot["verdict"].startswith("converged") and foot["verdict"].endswith("(start-up window only)")
+    # 9 %: above 5 % and above the start-up noise (4.1 %)
+    assert depth["effect"] == pytest.approx(0.09) and depth["verdict"].startswith("NOT converged")
+    # a run with both windows: its effect after the start-up, and the start-up's beside it
+    assert stiff["window"] == "after start-up" and stiff["effect"] == pytest.approx(0.053 / 0.050 - 1)
+    assert stiff["startup_effect"] == pytest.approx(0.066 / 0.060 - 1)
+    assert "startup_effect" not in foot
+    # in the budget (all those runs have), out of the combinations
+    assert c["budget"]["per_factor"]["footprint"] == pytest.approx(0.03)
+    assert "circle.footprint.x1.5" not in (rows["circle.frequency_stiffness.half_x2"].get("combines") or [])
+    text = "\n".join(convergence.markdown_section(result, out))
+    assert "| circle.footprint.x1.5 | bed.length: 0.5 -> 0.75 | 1 (start-up) | +3.00 % |" in text
+    assert ("- Start-up window (the first cycle, the comparison of a run with no later cycle: "
+            "circle.footprint.x1.5, circle.depth_below.x1.5): seed noise 4.08 % over 4 runs") in text
+    assert "stiffness.x2 +10.00 % against +6.00 %" in text
+    res = convergence.write_convergence(out)
+    with open(res["csv"], newline="") as fh:
+        table = {r["group"]: r for r in csv.DictReader(fh)}
+    assert table["circle.footprint.x1.5"]["window"] == "start-up"
+    assert float(table["circle.footprint.x1.5"]["noise_floor"]) == pytest.approx(startup_noise, rel=1e-5)
+    assert float(table["circle.stiffness.x2"]["startup_effect"]) == pytest.approx(0.1, rel=1e-5)
+
+
 def test_a_base_of_one_clear_cycle_gets_its_cycle_noise_from_longer_seed_runs(tmp_path):
     # the study's own case: a 2-cycle base (1 clear cycle after the start-up) beside 3-cycle seed runs
     values = dict(VALUES)
@@ -364,12 +417,12 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
 
 def test_the_study_cost_is_what_its_comments_say(study):
     cost = convergence.campaign_cost(study)
-    assert cost["total_particle_steps"] == pytest.approx(1.0e12, rel=0.03)
-    assert cost["hours"] == pytest.approx(42.1, abs=0.3)
+    assert cost["total_particle_steps"] == pytest.approx(9.8e11, rel=0.03)
+    assert cost["hours"] == pytest.approx(41.1, abs=0.3)
     assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.3, abs=0.05)
     assert cost["beds"] == 15
     text = STUDY.read_text()
-    assert "about 42 hours on 2 cores" in text and "1.0e12 particle-steps" in text
+    assert "about 41 hours on 2 cores" in text and "9.8e11 particle-steps" in text
 
 
 def test_drag_paper_link_config():

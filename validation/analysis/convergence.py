@@ -25,6 +25,14 @@ factor run's:
   factor runs' smallest window).
   (A difference of two independent means has sqrt(2) times this spread: "below the noise" is the stricter test.)
 - verdict: "converged" when |effect| < tolerance (default 5 %) or |effect| < noise floor, else "not converged";
+- the start-up window: a factor run with no cycle after the start-up ones (``gait.cycles`` = ``skip``: a run too
+  long for a session at more cycles, configs/validation_study.toml's footprint run) is compared over the start-up
+  cycles 0 ... skip - 1 instead, F and B their means there, beside its own noise floor: the seed noise of the
+  start-up window (std, ddof 1, over the base and its seed runs of each one's start-up mean, over |B|); no cycle
+  noise (one window a run). Its row has ``window`` = "start-up" and the verdict says so: a weaker test, since the
+  start-up cycles spread more between seeds and a factor's effect on them may differ from its effect later
+  (every run with both windows also gets ``startup_effect``, its effect over the start-up window, to show how
+  far the two agree). Combinations and ladders use the later window only;
 - interaction: a run whose varied keys are exactly the union of two or three single-factor runs' (same values) is
   a combination; its interaction = its effect - the sum of theirs. Combinations stay out of the budget;
 - ladder: a factor run at several levels of one numeric key (frequency 2 -> 1 -> 0.5 Hz) also compares each
@@ -80,7 +88,8 @@ THROUGHPUT = 3.3e6
 #: the study's depth and stiffness; assumed 0.5 s for any bed here)
 SETTLE_TIME = 0.5
 CSV_COLUMNS = ("study", "component", "role", "group", "factor", "level", "index", "label", "digest", "status",
-               "varies", "cycles_used", "value", "base_value", "effect", "noise_floor", "verdict", "combines",
+               "varies", "window", "cycles_used", "value", "base_value", "effect", "noise_floor", "verdict",
+               "startup_effect", "combines",
                "interaction", "from_level", "from_level_effect", "from_level_verdict", "inertial_number",
                "mean_overlap_over_diameter", "max_overlap_over_diameter", "mean_constraint_force_z", "height_change")
 
@@ -301,11 +310,21 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
                        "estimator": "max(std over seeds (ddof 1) of n-cycle means, the pooled cycle-to-cycle "
                                     "std of the base and its seed runs / sqrt(n)) / |base mean over the same n "
                                     "cycles|"}
+    # the start-up window's own noise: the spread of the base's and its seeds' start-up means (module docstring)
+    b_startup = window_mean(bpc, comp, 0, skip) if skip >= 1 else float("nan")
+    startup_values = [b_startup] + [window_mean(r["per_cycle"], comp, 0, skip) for _, r in seeds_ok] if skip else []
+    startup_noise = (float(np.std(startup_values, ddof=1)) / abs(b_startup)
+                     if len(startup_values) > 1 and abs(b_startup) > SMALL else float("nan"))
+    result["noise"]["startup"] = {"window_cycles": skip, "base_value": b_startup, "values": startup_values,
+                                  "std_relative": startup_noise,
+                                  "estimator": "std over the base and its seed runs (ddof 1) of each one's mean "
+                                               "over the start-up cycles / |the base's|"}
     for e, r in seeds:
         row = {"role": "seeds", "index": e["index"], "group": e["group"], "label": e["label"],
                "digest": e["digest"], "status": "no results" if r is None else "finished"}
         if r is not None:
-            row.update({"value": window_mean(r["per_cycle"], comp, skip, n_ref), "cycles_used": n_ref,
+            row.update({"value": window_mean(r["per_cycle"], comp, skip, n_ref), "window": "after start-up",
+                        "cycles_used": n_ref,
                         "varies": _describe(varied_keys(r["config"], base["config"])), **_extras(r["summary"])})
         result.setdefault("seed_rows", []).append(row)
 
@@ -313,25 +332,32 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
     for e, r in factor_data:
         _, _, factor, level = parse_group(e["group"])
         row = {"role": "factor", "index": e["index"], "group": e["group"], "label": e["label"],
-               "digest": e["digest"], "factor": factor, "level": level, "status": "no results",
+               "digest": e["digest"], "factor": factor, "level": level, "status": "no results", "window": "",
                "effect": float("nan"), "verdict": "no data"}
         if r is not None:
-            n = min(n_base, r["per_cycle"].shape[0] - skip)
+            pc = r["per_cycle"]
+            n = min(n_base, pc.shape[0] - skip)
+            startup_only = n < 1 and r["wall_cut"] is None and skip >= 1 and pc.shape[0] == skip
             if n < 1 and r["wall_cut"] is not None:
                 row.update({"status": "wall-limited", "verdict": f"no data (within the wall clearance from "
                                                                  f"cycle {r['wall_cut'][0] + 1})"})
-            if n >= 1:
+            if n >= 1 or startup_only:
                 varies = varied_keys(r["config"], base["config"])
-                value = window_mean(r["per_cycle"], comp, skip, n)
-                bval = window_mean(bpc, comp, skip, n)
+                start, n, floor = (0, skip, startup_noise) if startup_only else (skip, n, noise)
+                value = window_mean(pc, comp, start, n)
+                bval = window_mean(bpc, comp, start, n)
                 effect = _rel(value, bval)
-                row.update({"status": "finished", "cycles_used": n, "value": value, "base_value": bval,
-                            "effect": effect, "varies": _describe(varies), "_varies": varies,
-                            "verdict": _verdict(effect, noise, tolerance), **_extras(r["summary"])})
+                verdict = _verdict(effect, floor, tolerance) + (" (start-up window only)" if startup_only else "")
+                row.update({"status": "finished", "window": "start-up" if startup_only else "after start-up",
+                            "cycles_used": n, "value": value, "base_value": bval, "effect": effect,
+                            "noise_floor": floor, "varies": _describe(varies), "_varies": varies,
+                            "verdict": verdict, **_extras(r["summary"])})
+                if not startup_only and skip >= 1:
+                    row["startup_effect"] = _rel(window_mean(pc, comp, 0, skip), b_startup)
         rows.append(row)
 
     # combinations: varied keys = the union of 2 or 3 single-factor runs' (disjoint, same values)
-    singles = [r for r in rows if r["status"] == "finished"]
+    singles = [r for r in rows if r["status"] == "finished" and r["window"] != "start-up"]
     for row in singles:
         mine = row["_varies"]
         found = None
@@ -366,7 +392,8 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
     result["budget"] = {"per_factor": per_factor, "sum": float(sum(values)),
                         "rss": float(math.sqrt(sum(v * v for v in values))),
                         "left_out": sorted(combined_factors),
-                        "note": "per factor the largest |effect| of its levels; combinations left out"}
+                        "note": "per factor the largest |effect| of its levels (a start-up window's where that is "
+                                "all a run has); combinations left out"}
     for row in rows:
         row.pop("_varies", None)
     result["factors"] = rows
@@ -382,7 +409,7 @@ def ladder_steps(rows: list, data: dict, comp: int, skip: int, n_base: int, nois
     by_factor: dict = {}
     for row in rows:
         varies = row.get("_varies") or {}
-        if row["status"] == "finished" and len(varies) == 1:
+        if row["status"] == "finished" and row["window"] != "start-up" and len(varies) == 1:
             (key, (v0, v1)), = varies.items()
             if isinstance(v0, (int, float)) and isinstance(v1, (int, float)) and v0 > 0 and v1 > 0:
                 side = v1 > v0
@@ -425,14 +452,15 @@ def _csv_rows(result: dict) -> list[dict]:
         if base:
             rows.append({**common, "role": "base", "group": f"{name}.base", "index": base["index"],
                          "label": base["label"], "digest": base["digest"], "status": "finished",
-                         "cycles_used": base["cycles"] - st["skip_cycles"], "value": base["mean"],
+                         "window": "after start-up", "cycles_used": base["cycles"] - st["skip_cycles"],
+                         "value": base["mean"],
                          **{k: base.get(k, "") for k in CSV_COLUMNS[-5:]}})
         for row in st.get("seed_rows", []):
             rows.append({**common, **row})
         noise = (st.get("noise") or {}).get("floor", "")
         for row in st["factors"]:
             step = row.get("from_level") or {}
-            rows.append({**common, **{k: v for k, v in row.items() if k != "from_level"}, "noise_floor": noise,
+            rows.append({**common, "noise_floor": noise, **{k: v for k, v in row.items() if k != "from_level"},
                          "combines": " + ".join(row.get("combines", [])), "from_level": step.get("group", ""),
                          "from_level_effect": step.get("effect", ""), "from_level_verdict": step.get("verdict", "")})
     return rows
@@ -465,14 +493,21 @@ def convergence_figure(study: dict, path: Path) -> Path | None:
     rows = [r for r in study["factors"] if r.get("status") == "finished" and np.isfinite(r["effect"])]
     if not rows:
         return None
-    labels = [r["group"].split(".", 1)[1] for r in rows]
+    labels = [r["group"].split(".", 1)[1] + (" (start-up window)" if r.get("window") == "start-up" else "")
+              for r in rows]
     effects = np.array([100 * r["effect"] for r in rows])
     noise = 100 * (study.get("noise") or {}).get("floor", float("nan"))
     tol = 100 * study["tolerance"]
     fig, ax = plt.subplots(figsize=(7, 0.45 * len(rows) + 1.6))
     y = np.arange(len(rows))[::-1]
     colours = ["tab:green" if r["verdict"].startswith("converged") else "tab:red" for r in rows]
-    ax.barh(y, effects, color=colours, height=0.6)
+    ax.barh(y, effects, color=colours, height=0.6,
+            hatch=["//" if r.get("window") == "start-up" else "" for r in rows])
+    startup_noise = 100 * ((study.get("noise") or {}).get("startup") or {}).get("std_relative", float("nan"))
+    startup_y = [yi for yi, r in zip(y, rows) if r.get("window") == "start-up"]
+    if startup_y and np.isfinite(startup_noise):  # a start-up-only run's own noise floor, as a bracket
+        ax.errorbar(np.zeros(len(startup_y)), startup_y, xerr=startup_noise, fmt="none", ecolor="0.3", capsize=4,
+                    label=f"start-up window's noise +-{startup_noise:.2g} %")
     if np.isfinite(noise):
         ax.axvspan(-noise, noise, color="0.85", zorder=0, label=f"noise floor +-{noise:.2g} %")
     ax.axvline(-tol, color="k", ls="--", lw=0.8)
@@ -553,6 +588,26 @@ def _wall_line(study: dict, result: dict) -> str:
     return text + (f"; wall clearance not recorded (kept whole): {', '.join(unknown)}." if unknown else ".")
 
 
+def _startup_line(st: dict) -> list[str]:
+    """The start-up window's noise and, for the runs with both windows, their effect on it beside their effect
+    after it: how far a start-up-only verdict can be trusted (module docstring)."""
+    su = (st.get("noise") or {}).get("startup") or {}
+    if not su.get("window_cycles") or not np.isfinite(su.get("std_relative", float("nan"))):
+        return []
+    both = [r for r in st["factors"] if r.get("window") == "after start-up" and "startup_effect" in r]
+    only = [r["group"] for r in st["factors"] if r.get("window") == "start-up"]
+    k = su["window_cycles"]
+    window = "cycle" if k == 1 else f"{k} cycles"
+    text = (f"- Start-up window (the first {window}, the comparison of a run with no later "
+            f"cycle{': ' + ', '.join(only) if only else ''}): seed noise {_size(su['std_relative'])} over "
+            f"{len(su['values'])} runs")
+    if both:
+        text += ("; the same factor's effect over the start-up window against its effect after it, "
+                 + ", ".join(f"{r['group'].split('.', 1)[1]} {_pct(r['startup_effect'])} against {_pct(r['effect'])}"
+                             for r in both))
+    return [text + "."]
+
+
 def markdown_section(result: dict, out: Path) -> list[str]:
     """The report's "Convergence" section (lines of markdown)."""
     lines = ["## Convergence", "",
@@ -582,11 +637,13 @@ def markdown_section(result: dict, out: Path) -> list[str]:
                   f"(pooled over runs {nz['cycle_runs']}, {nz['cycle_dof']} "
                   f"degree{'' if nz['cycle_dof'] == 1 else 's'} of freedom) -> {_size(nz['floor'])} "
                   f"(from {nz['from']})."]
+        lines += _startup_line(st)
         lines += [_wall_line(st, result), ""]
         lines += ["| group | varies | cycles | effect | interaction | verdict |", "|---|---|---|---|---|---|"]
         for r in st["factors"]:
             inter = (f"{_pct(r['interaction'])} (vs {' + '.join(r['combines'])})" if r.get("combines") else "")
-            lines.append(f"| {r['group']} | {r.get('varies', '')} | {r.get('cycles_used', '')} | "
+            cycles = f"{r.get('cycles_used', '')}{' (start-up)' if r.get('window') == 'start-up' else ''}"
+            lines.append(f"| {r['group']} | {r.get('varies', '')} | {cycles} | "
                          f"{_pct(r['effect'])} | {inter} | {r['verdict']} |")
         for r in st["factors"]:
             if r.get("from_level"):
