@@ -13,9 +13,10 @@
 #   calibration      that campaign's calibration drags alone, on THREADS (default 2) threads, into its folder
 #                    (validation/calibration/<drag digest>) as the campaign would run them; each finished drag is
 #                    a small committed part, so the 28 drags go on from a fresh clone where they stopped
-#   study:N          the study's run N alone (its index in the campaign, 0-19), on THREADS (default 2) threads,
+#   study:N          the study's run N alone (its index in the campaign, 0-20), on THREADS (default 2) threads,
 #                    into its campaign folder exactly as the campaign would run it: to fit one run into what is
 #                    left of a session (`python -m validation.analysis.convergence cost` gives each run's steps)
+#   validation:N     the same for the comparison campaign's run N (configs/validation.toml, 0-6)
 # Why a snapshot: Taichi compiles kernels from the source files when a kernel is first called, so editing dem/
 # while a run is going breaks it. The snapshot is `git archive HEAD` (uncommitted edits are not in it) under
 # $SANDSWIM_SNAPSHOTS (default /tmp/sandswim-snapshots), and its commit goes into the log's first lines and
@@ -30,9 +31,9 @@
 set -euo pipefail
 ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 cd "$ROOT"
-[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, drag_wake, study, study:N, validation, calibration)" >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: $0 STEP... (base, drag_paper_link, drag_wake, study, study:N, validation, validation:N, calibration)" >&2; exit 2; }
 for step in "$@"; do
-  case $step in base|drag_paper_link|drag_wake|study|validation|calibration|study:[0-9]|study:[0-9][0-9]) ;;
+  case $step in base|drag_paper_link|drag_wake|study|validation|calibration|study:[0-9]|study:[0-9][0-9]|validation:[0-9]|validation:[0-9][0-9]) ;;
     *) echo "$0: unknown step '$step'" >&2; exit 2;; esac
 done
 COMMIT=$(git rev-parse HEAD)
@@ -58,20 +59,23 @@ sandswim() {
   (cd "$SNAP" && PYTHONPATH="$SNAP" exec "$PY" -m validation.cli "$@")
 }
 
-one_run() {  # the study's run $1 alone, as the campaign's worker would run it (validation.campaign.execute_run)
-  if [ -n "${DRY_RUN:-}" ]; then echo "study run $1 alone, $SINGLE_THREADS threads"; return 0; fi
+one_run() {  # campaign $1's run $2 alone (study: configs/validation_study.toml into results/validation/study;
+             # validation: configs/validation.toml into results/validation/validation), as the campaign's worker
+             # would run it (validation.campaign.execute_run)
+  local config=configs/validation_study.toml
+  [ "$1" = validation ] && config=configs/validation.toml
+  if [ -n "${DRY_RUN:-}" ]; then echo "$1 run $2 alone ($config), $SINGLE_THREADS threads"; return 0; fi
   (cd "$SNAP" && PYTHONPATH="$SNAP" exec "$PY" -c "
 import sys
 from validation.campaign import execute_run, run_dir
 from validation.config import load_campaign, parse_overrides
-r = load_campaign('configs/validation_study.toml',
-                  parse_overrides(['run.threads=$SINGLE_THREADS', 'run.keep_awake=$KEEP_AWAKE'])).runs()[$1]
+r = load_campaign('$config',
+                  parse_overrides(['run.threads=$SINGLE_THREADS', 'run.keep_awake=$KEEP_AWAKE'])).runs()[$2]
 print(f'run {r.index} [{r.label()}] {r.digest} (progress: its progress.log)', flush=True)
-o = execute_run(r.config.resolved(), str(run_dir('$ROOT/results/validation/study', r)))
+o = execute_run(r.config.resolved(), str(run_dir('$ROOT/results/validation/$1', r)))
 print(o['status'], o.get('error') or '', flush=True)
 from validation.campaign import refresh_manifest  # the manifest sees the run (as \`sandswim campaign refresh\`)
-refresh_manifest(load_campaign('configs/validation_study.toml'), '$ROOT/results/validation/study',
-                 source='configs/validation_study.toml')
+refresh_manifest(load_campaign('$config'), '$ROOT/results/validation/$1', source='$config')
 sys.exit(o['status'] not in ('finished', 'skipped'))")
 }
 
@@ -92,7 +96,8 @@ run_steps() {
                 --workers "$WORKERS" --out "$ROOT/results/validation/validation" ;;
       calibration) sandswim drag configs/validation.toml --set run.threads="$SINGLE_THREADS" --set run.keep_awake="$KEEP_AWAKE" \
                 --out "$ROOT/results/validation/validation/calibration/$calibration_digest" ;;
-      study:*) one_run "${step#study:}" ;;
+      study:*) one_run study "${step#study:}" ;;
+      validation:*) one_run validation "${step#validation:}" ;;
     esac
     rc=$?
     echo "== $step ended with status $rc at $(date -u +%FT%TZ)"
