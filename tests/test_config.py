@@ -136,6 +136,27 @@ def test_bed_cache_key_follows_the_contact_law():
     assert len(keys) == 4
 
 
+def test_a_bed_settled_with_one_restitution_swims_with_another():
+    # particles.settling_restitution: the bed settles as the e = 0.5 medium does (the same cache key, so the same
+    # bed), the swim dissipates with e = 0.9; unset, the key is absent from the digest (runs before it keep theirs)
+    from dem.bed import bed_key, settling_model_json
+    from validation.runs.medium import bed_spec, dem_model
+    base = load_config(overrides=parse_overrides(["particles.restitution=0.5"]))
+    e09 = load_config(overrides=parse_overrides(["particles.restitution=0.9"]))
+    split = load_config(overrides=parse_overrides(["particles.restitution=0.9",
+                                                   "particles.settling_restitution=0.5"]))
+    key = lambda c: bed_key(bed_spec(c), settling_model_json(dem_model(c, settling=True)), arch="cpu")
+    assert key(split) == key(base) != key(e09)
+    assert dem_model(split).material.restitution == 0.9 and dem_model(split, settling=True).material.restitution == 0.5
+    assert dem_model(base, settling=True).material.restitution == 0.5
+    assert len({base.digest(), e09.digest(), split.digest()}) == 3
+    same = load_config(overrides=parse_overrides(["particles.restitution=0.5",
+                                                  "particles.settling_restitution=0.5"]))
+    assert same.digest() != base.digest()  # set explicitly it is in the digest, even at the same value
+    with pytest.raises(ValueError, match="settling_restitution"):
+        load_config(overrides=parse_overrides(["particles.settling_restitution=1.5"]))
+
+
 def test_lammps_compared_configs_pin_the_polynomial():
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]

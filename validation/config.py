@@ -81,6 +81,10 @@ class ParticlesConfig(_Section):
     youngs_modulus: float = Field(5e7, gt=0)
     poisson_ratio: float = Field(0.3, gt=-1, lt=0.5)
     restitution: float = Field(0.5, gt=0, le=1)
+    settling_restitution: float | None = Field(
+        None, gt=0, le=1, description="the restitution the bed settles with (None: restitution); the burial's "
+        "resettling and the swim or drag use restitution. Separates a restitution's effect on the bed's packing "
+        "from its effect on dissipation during the motion (issue 11's restitution factor)")
     friction: float = Field(0.1, ge=0)
     wall_friction: float = Field(0.1, ge=0)
 
@@ -361,9 +365,12 @@ NOT_IN_DRAG_DIGEST = {"gait": None, "rft": None, "robot": ("total_mass", "vertic
 
 def _without_new_defaults(resolved: dict) -> dict:
     """``resolved`` without the keys added after runs were committed, where they hold the behaviour of before
-    (run.contact_sums = "gather"), so that those runs' digests stay valid."""
+    (run.contact_sums = "gather", particles.settling_restitution = None), so that those runs' digests stay
+    valid."""
     if resolved["run"].get("contact_sums") == "gather":
         del resolved["run"]["contact_sums"]
+    if resolved["particles"].get("settling_restitution", 0) is None:
+        del resolved["particles"]["settling_restitution"]
     return resolved
 
 

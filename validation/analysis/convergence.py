@@ -711,7 +711,7 @@ def bed_identity(cfg) -> str:
 
     spec = bed_spec(cfg)
     return json.dumps({"spec": [spec.n_particles, spec.radius, spec.polydispersity, spec.seed],
-                       "model": json.loads(settling_model_json(dem_model(cfg)))}, sort_keys=True)
+                       "model": json.loads(settling_model_json(dem_model(cfg, settling=True)))}, sort_keys=True)
 
 
 def campaign_cost(campaign, throughput: float = THROUGHPUT, cores: int = 2) -> dict:

@@ -40,13 +40,15 @@ def ensure_runtime(cfg) -> dict:
     return current
 
 
-def dem_model(cfg, n_bodies: int = 0) -> Model:
-    """The DEM model of a config: materials, laws, the open box and the time step (0 = derived)."""
+def dem_model(cfg, n_bodies: int = 0, settling: bool = False) -> Model:
+    """The DEM model of a config: materials, laws, the open box and the time step (0 = derived). ``settling``:
+    the model the bed settles with (particles.settling_restitution, where it is set, for the restitution)."""
     p, b, r = cfg.particles, cfg.bed, cfg.robot
     spec = bed_spec(cfg)
     height = container_height_for(spec, b.length * b.width, b.depth) + b.depth
+    restitution = p.settling_restitution if settling and p.settling_restitution is not None else p.restitution
     return Model(material=Material(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio,
-                                   density=p.density, restitution=p.restitution),
+                                   density=p.density, restitution=restitution),
                  particle_particle=contact_law(cfg.contact.particle_particle, p.friction),
                  particle_wall=contact_law(cfg.contact.particle_wall, p.wall_friction),
                  particle_body=contact_law(cfg.contact.particle_body, r.friction),
@@ -75,7 +77,7 @@ def settled_bed(cfg, cache=True, progress=None):
     from dem.progress import SettleProgress
 
     shown = SettleProgress() if progress is None else (progress or None)
-    result = build_bed(dem_model(cfg), bed_spec(cfg), cache=cache, progress=shown)
+    result = build_bed(dem_model(cfg, settling=True), bed_spec(cfg), cache=cache, progress=shown)
     if isinstance(shown, SettleProgress):
         shown.close()
     return result
