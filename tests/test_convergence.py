@@ -353,6 +353,7 @@ EXPECTED = {  # group -> (its study's base group, the keys it varies against tha
                                                     ("particle_particle", "particle_wall", "particle_body")}),
     "circle.vertical.free": ("circle.base", {"robot.vertical"}),
     "circle.frequency_vertical.double_free": ("circle.base", {"gait.frequency", "robot.vertical"}),
+    "circle.restitution_motion.e0.9": ("circle.base", {"particles.restitution", "particles.settling_restitution"}),
 }
 
 #: runs done before the base moved to 1 Hz (2026-12-19) that the study keeps: their digests must not change
@@ -367,7 +368,7 @@ def study():
 
 def test_the_study_config_expands_to_its_runs_each_varying_one_factor(study):
     runs = study.runs()
-    assert len(runs) == 21 and study.campaign.name == "validation_study"
+    assert len(runs) == 22 and study.campaign.name == "validation_study"
     assert [g.name for g in study.campaign.groups] == list(EXPECTED)  # the order to run them
     counts = {}
     for r in runs:
@@ -417,12 +418,12 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
 
 def test_the_study_cost_is_what_its_comments_say(study):
     cost = convergence.campaign_cost(study)
-    assert cost["total_particle_steps"] == pytest.approx(9.8e11, rel=0.03)
-    assert cost["hours"] == pytest.approx(41.1, abs=0.3)
+    assert cost["total_particle_steps"] == pytest.approx(1.0e12, rel=0.03)
+    assert cost["hours"] == pytest.approx(42.2, abs=0.3)
     assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.3, abs=0.05)
     assert cost["beds"] == 15
     text = STUDY.read_text()
-    assert "about 41 hours on 2 cores" in text and "9.8e11 particle-steps" in text
+    assert "about 42 hours on 2 cores" in text and "1.0e12 particle-steps" in text
 
 
 def test_drag_paper_link_config():

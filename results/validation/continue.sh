@@ -13,7 +13,7 @@
 #   calibration      that campaign's calibration drags alone, on THREADS (default 2) threads, into its folder
 #                    (validation/calibration/<drag digest>) as the campaign would run them; each finished drag is
 #                    a small committed part, so the 28 drags go on from a fresh clone where they stopped
-#   study:N          the study's run N alone (its index in the campaign, 0-20), on THREADS (default 2) threads,
+#   study:N          the study's run N alone (its index in the campaign, 0-21), on THREADS (default 2) threads,
 #                    into its campaign folder exactly as the campaign would run it: to fit one run into what is
 #                    left of a session (`python -m validation.analysis.convergence cost` gives each run's steps)
 #   validation:N     the same for the comparison campaign's run N (configs/validation.toml, 0-6)
