@@ -68,10 +68,10 @@ def test_fit_scale_closed_form():
     assert k == 0.0 and residual == pytest.approx(1.0)
 
 
-def write_run(directory: Path, alpha, alpha_dot, xi, faces, steps_per_cycle, ramp_steps=0):
+def write_run(directory: Path, alpha, alpha_dot, xi, faces, steps_per_cycle, ramp_steps=0, cycles=None):
     directory.mkdir(parents=True)
-    (directory / "summary.json").write_text(json.dumps({"ramp_steps": ramp_steps,
-                                                        "steps_per_cycle": steps_per_cycle}))
+    (directory / "summary.json").write_text(json.dumps({"ramp_steps": ramp_steps, "steps_per_cycle": steps_per_cycle,
+                                                        **({} if cycles is None else {"cycles": cycles})}))
     with h5py.File(directory / "swim.h5", "w") as f:
         rec = f.create_group("record")
         rec["step"] = np.arange(len(alpha)) * 10
@@ -103,6 +103,12 @@ def test_evidence_of_a_record_the_law_made_itself(law, tmp_path):
         assert link["dem_along"] == pytest.approx(2 * link["law_along"], rel=1e-9)
         assert link["dem_end_along"] == pytest.approx(2 * link["law_end_along"], rel=1e-9, abs=1e-12)
         assert link["law_end_along"] == pytest.approx(f["end"][16:, i, 0].mean(), abs=1e-12)
+    assert e["skip_cycles"] == 1
+    # a run of one cycle (only the start-up one): that cycle, not the record's last sample alone
+    write_run(tmp_path / "one", alpha[:16], alpha_dot[:16], xi[:16], faces[:16], steps_per_cycle=160, cycles=1)
+    one = link_force_evidence(tmp_path / "one", law, BODY_LENGTH, skip_cycles=1)
+    assert one["samples"] == 16 and one["skip_cycles"] == 0
+    assert one["scale"] == pytest.approx(2.0, rel=1e-9)
 
 
 def test_no_face_record_no_evidence(law, tmp_path):

@@ -65,6 +65,8 @@ def _finished_runs(manifest: dict, rows):
 def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
     """One dict per finished run of summary.csv's ``rows`` (with DEM values), from its summary.json; missing
     measures are None."""
+    from ..config import manifest_convergence
+
     found = []
     for row, entry, cfg in _finished_runs(manifest, rows):
         s = _load(out / entry["dir"] / "summary.json")
@@ -74,9 +76,11 @@ def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
         cover = _get(heave, "per_link", "cover_median")
         vertical = s.get("vertical") or {}
         up, held = vertical.get("mean_particle_force_z"), vertical.get("mean_constraint_force_z")
+        forces = _link_forces(out / entry["dir"], manifest, cfg)
         found.append({
-            "index": int(row["index"]), "label": row["label"],
-            "forces": _link_forces(out / entry["dir"], manifest, cfg),
+            "index": int(row["index"]), "label": row["label"], "forces": forces,
+            "forces_from_start_up": (forces is not None
+                                     and forces["skip_cycles"] < manifest_convergence(manifest).skip_cycles),
             "dem_over_rft_x": _num(row.get("dem_over_rft_x")), "dem_over_rft_theta": _num(row.get("dem_over_rft_theta")),
             "inertial_number": s.get("inertial_number"),
             "wall_clearance_diameters": _get(s, "wall_clearance", "diameters", "min"),
@@ -187,7 +191,8 @@ def force_table(runs: list[dict]) -> list[list[str]]:
         if not f:
             continue
         k, links, fw = f["scale"], [f["links"][name] for name in LINK_NAMES], f["forward"]
-        rows.append([f"{r['index']}: {r['label']}", f"{k:.3g}", f"{f['residual']:.2f}",
+        window = " (its start-up cycles: no later one)" if r.get("forces_from_start_up") else ""
+        rows.append([f"{r['index']}: {r['label']}{window}", f"{k:.3g}", f"{f['residual']:.2f}",
                      f"{k * f['law_net_forward']:+.2f}",
                      f"{fw['dem_side']:+.2f} / {fw['dem_end']:+.2f}; "
                      f"{k * fw['law_side']:+.2f} / {k * fw['law_end']:+.2f}",

@@ -90,22 +90,23 @@ def fit_scale(dem, law) -> tuple[float, float]:
 
 
 def _read_record(run_directory, skip_cycles: int):
-    """(alpha, alpha_dot, xi, face_force_link) after the start-up cycles, and face_force_link at rest (the
-    record's first sample, if it is taken before the gait moves; else None); None without a per-face record or a
-    sample after the start-up."""
+    """(alpha, alpha_dot, xi, face_force_link) after the start-up cycles, face_force_link at rest (the record's
+    first sample, if it is taken before the gait moves; else None) and the cycles left out; None without a
+    per-face record. A run with no cycle after the start-up ones (gait.cycles <= skip_cycles: the study's
+    footprint run) keeps its last whole cycle, as the convergence study's start-up window does."""
     d = Path(run_directory)
     summary = json.loads((d / "summary.json").read_text())
+    cycles = summary.get("cycles")
+    skipped = int(skip_cycles) if cycles is None else min(int(skip_cycles), max(int(cycles) - 1, 0))
     with h5py.File(d / "swim.h5", "r") as f:
         rec = f["record"]
         if "face_force_link" not in rec:
             return None
         step = rec["step"][()]
-        keep = step >= summary["ramp_steps"] + skip_cycles * summary["steps_per_cycle"]
-        if not keep.any():
-            return None
+        keep = step >= summary["ramp_steps"] + skipped * summary["steps_per_cycle"]
         alpha, alpha_dot, xi, faces = (rec[k][()] for k in ("alpha", "alpha_dot", "xi", "face_force_link"))
     at_rest = faces[0] if step[0] == 0 and not (np.any(alpha_dot[0]) or np.any(xi[0])) else None
-    return alpha[keep], alpha_dot[keep], xi[keep], faces[keep], at_rest
+    return alpha[keep], alpha_dot[keep], xi[keep], faces[keep], at_rest, skipped
 
 
 def outer_face_samples(run_directory, law, body_length: float, skip_cycles: int = 1) -> dict | None:
@@ -122,7 +123,7 @@ def _outer_faces(record, law, body_length: float) -> dict | None:
 
     if record is None or not isinstance(law, LawWithEndFaces) or law.end_face is None:
         return None
-    alpha, alpha_dot, xi, faces, at_rest = record
+    alpha, alpha_dot, xi, faces, at_rest, _ = record
     # the end faces alone, the inner ones shielded: the back link's end-face force is the tail's, the front's the head's
     outer = law_link_forces(dataclasses.replace(law, side=None, inner_faces="shielded"), alpha, alpha_dot, xi,
                             body_length)
@@ -156,12 +157,13 @@ def _sliding_means(samples: dict) -> dict:
 def link_force_evidence(run_directory, law, body_length: float, skip_cycles: int = 1) -> dict | None:
     """The law's forces against the DEM's along a finished run's motion (module docstring); body_length [m]: three
     links (3 x robot.link_length); skip_cycles: the start-up cycles left out. None where the record has no per-face
-    forces (an engine without them) or no sample after the start-up."""
+    forces (an engine without them). ``skip_cycles`` in the result: the cycles left out (fewer than asked for in
+    a run with no cycle after the start-up ones: ``_read_record``)."""
     record = _read_record(run_directory, skip_cycles)
     if record is None:
         return None
     outer = _outer_faces(record, law, body_length)
-    alpha, alpha_dot, xi, faces, _ = record
+    alpha, alpha_dot, xi, faces, _, skipped = record
     faces = faces[..., :2]  # (T, 3, 6, 2): along, across
     dem_total, dem_end = faces.sum(2), faces[:, :, :2].sum(2)
     model = law_link_forces(law, alpha, alpha_dot, xi, body_length)
@@ -175,7 +177,7 @@ def link_force_evidence(run_directory, law, body_length: float, skip_cycles: int
 
     split = {"dem_side": forward(dem_total - dem_end), "dem_end": forward(dem_end),
              "law_side": forward(model["total"] - model["end"]), "law_end": forward(model["end"])}
-    return {"samples": len(alpha), "skip_cycles": int(skip_cycles), "body_length": body_length,
+    return {"samples": len(alpha), "skip_cycles": skipped, "body_length": body_length,
             "scale": k, "residual": residual,
             "law_net_forward": float(model["body"][..., 0].sum(-1).mean()),
             "dem_net_forward": split["dem_side"] + split["dem_end"], "forward": split,
