@@ -479,7 +479,7 @@ def test_the_study_base_can_run_alone_as_a_swim_into_its_campaign_folder(study):
     assert alone.digest() == study.runs()[0].digest and study.runs()[0].group == "circle.base"
 
 
-def test_the_provisional_validation_config_shares_the_study_base_runs(study):
+def test_the_validation_config_shares_the_study_base_runs(study):
     v = load_campaign(ROOT / "configs" / "validation.toml")
     runs = {r.group: r for r in v.runs()}
     assert len(runs) == 7 and v.campaign.law == "calibrate" and v.drag.lengths_in_links == (1.0, 2.0)
@@ -488,7 +488,18 @@ def test_the_provisional_validation_config_shares_the_study_base_runs(study):
     amps = sorted(r.config.gait.amplitude for r in runs.values() if r.config.gait.name == "circle")
     assert amps == [0.5, 1.0, 1.5, 2.0]
     assert sorted(r.config.gait.amplitude for r in runs.values() if r.config.gait.name == "figure8") == [0.5, 1.0]
-    assert "PROVISIONAL" in (ROOT / "configs" / "validation.toml").read_text()
+    # its header's table is the committed study's: each factor's effect as convergence.csv has it
+    text = (ROOT / "configs" / "validation.toml").read_text()
+    assert "PROVISIONAL" not in text
+    with open(ROOT / "results" / "validation" / "study" / "comparison" / "convergence.csv", newline="") as fh:
+        effects = {r["group"]: 100 * float(r["effect"]) for r in csv.DictReader(fh) if r["effect"]}
+    said = {"circle.frequency.double": "+15.5 %", "circle.frequency.half": "+0.08 %",
+            "circle.stiffness.x2": "+2.96 %", "circle.footprint.x1.5": "-1.73 %",
+            "circle.depth_below.x1.5": "-1.00 %", "circle.restitution.e0.9": "+23.9 %",
+            "circle.frequency_vertical.double_free": "+12.1 %"}
+    for group, value in said.items():
+        assert value in text, group
+        assert effects[group] == pytest.approx(float(value.split()[0]), abs=0.06), group
 
 
 def test_cycles_near_a_wall_are_left_out_with_every_later_one(tmp_path):
