@@ -233,6 +233,22 @@ def test_calibrate_runs_the_drag_first_and_compares_with_its_law(tmp_path):
     assert rows[0]["law"] == result["law"]
 
 
+def test_refresh_of_a_calibrated_campaign_takes_its_finished_calibration_law(tmp_path):
+    """A calibrated campaign whose runs are made one at a time (continue.sh validation:N) has no manifest from
+    `campaign run`: refresh finds the calibration's law itself, and says to calibrate first where there is none."""
+    from validation.campaign import refresh_manifest
+    from validation.config import SwimConfig
+    c = campaign(tmp_path, 'law = "calibrate"')
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="has not finished"):
+        refresh_manifest(c, out)
+    assert not (out / "campaign.json").exists()
+    cal = out / "calibration" / SwimConfig.model_validate(c.resolved()).drag_digest()
+    campaign_fakes.fake_drag(None, cal.mkdir(parents=True) or cal)
+    manifest = refresh_manifest(c, out)
+    assert manifest["law"] == f"calibration/{cal.name}/drag_law.json"  # relative: the folder may move
+
+
 # ------------------------------------------------------------------------------------------- comparisons
 @pytest.fixture(scope="module")
 def kinematic_campaign(tmp_path_factory):

@@ -286,13 +286,17 @@ def execute_calibration(config_data: dict, directory: str, calibration_function=
     d.mkdir(parents=True, exist_ok=True)
     with run_lock(d / "run.lock"):
         summary = _resolve_function(calibration_function)(cfg, d, cache=cache, progress=False)
-    # The box robot's own law first: the side law of the four long faces plus the end-face law (sandswim-law/2);
-    # then the v1 per-length fit; with fewer than 3 angles (no fit) the measured table, interpolated in psi.
-    for name in CALIBRATED_LAWS:
-        law = d / name
-        if law.exists():
-            return {"law_path": str(law.resolve()), "summary": summary}
-    raise RuntimeError(f"the calibration in {d} finished without writing any of {', '.join(CALIBRATED_LAWS)}")
+    law = calibrated_law(d)
+    if law is None:
+        raise RuntimeError(f"the calibration in {d} finished without writing any of {', '.join(CALIBRATED_LAWS)}")
+    return {"law_path": str(law.resolve()), "summary": summary}
+
+
+def calibrated_law(directory) -> Path | None:
+    """The law file a finished calibration in ``directory`` gives the comparison, or None (not finished): the box
+    robot's own law first, the side law of the four long faces plus the end-face law (sandswim-law/2); then the v1
+    per-length fit; with fewer than 3 angles (no fit) the measured table, interpolated in psi."""
+    return next((Path(directory) / name for name in CALIBRATED_LAWS if (Path(directory) / name).exists()), None)
 
 
 # --------------------------------------------------------------------------------------------- executors
@@ -722,17 +726,24 @@ def refresh_manifest(campaign: CampaignConfig, out_dir, source=None) -> dict:
     For runs made outside ``run_campaign`` (one run alone: ``results/validation/continue.sh study:N``), so that the
     report sees them. A run whose folder holds its finished results (``is_finished``) is "finished"; any other
     keeps the status and wall time the old manifest gave the same digest, except that one recorded as finished
-    whose results are gone is "pending" again. The law is the old manifest's for a calibrated campaign (its
-    calibration's law file), else the config's.
+    whose results are gone is "pending" again. The law is the config's; for a calibrated campaign the law file of
+    its finished calibration (OUT/calibration/<drag digest>/, ``calibrated_law``), else the old manifest's; with
+    neither, an error that says to calibrate first.
     """
     out = Path(out_dir)
     old = {}
     law = campaign.campaign.law
-    if (out / MANIFEST_NAME).exists():
-        previous = read_manifest(out)
+    previous = read_manifest(out) if (out / MANIFEST_NAME).exists() else None
+    if previous is not None:
         old = {r["digest"]: r for r in previous["runs"]}
+    if law == "calibrate":
+        cal_dir = out / "calibration" / SwimConfig.model_validate(campaign.resolved()).drag_digest()
+        found = calibrated_law(cal_dir)
+        law = str(found.resolve()) if found is not None else (previous or {}).get("law", "calibrate")
         if law == "calibrate":
-            law = previous["law"]
+            raise RuntimeError(f"{out}: campaign.law = \"calibrate\" and its calibration ({cal_dir}) has not "
+                               "finished: run `sandswim campaign run` (or `sandswim drag` of the config into that "
+                               "folder) first")
     runs = campaign.runs()
     outcomes = {}
     for run in runs:
