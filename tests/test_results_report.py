@@ -232,12 +232,12 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
                THREADS="1", WORKERS="2")
     bad = subprocess.run(["bash", str(script), "base", "nonsense"], env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "nonsense" in bad.stderr and not (tmp_path / "logs").exists()
-    r = subprocess.run(["bash", str(script), "base", "drag_wake", "study", "calibration"], env=env,
+    r = subprocess.run(["bash", str(script), "base", "drag_wake", "study", "calibration", "validation:2"], env=env,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     for _ in range(300):
         logs = list((tmp_path / "logs").glob("*.log"))
-        if logs and "== calibration ended" in logs[0].read_text():
+        if logs and "== validation:2 ended" in logs[0].read_text():
             break
         time.sleep(0.1)
     text = logs[0].read_text()
@@ -256,6 +256,7 @@ def test_continue_script_runs_the_steps_in_order_from_a_snapshot(tmp_path):
     calibration = SwimConfig.model_validate(load_campaign(ROOT / "configs" / "validation.toml").resolved()).drag_digest()
     assert (f"drag configs/validation.toml --set run.threads=1 --set run.keep_awake=true --out "
             f"{ROOT}/results/validation/validation/calibration/{calibration}") in text
+    assert "validation run 2 alone (configs/validation.toml), 1 threads" in text  # one comparison gait alone
 
 
 def test_committed_json_results_hold_no_machine_paths():
