@@ -285,6 +285,31 @@ set = {{ "bed.depth" = 0.15, "gait.cycles" = 1 }}
     assert float(table["circle.stiffness.x2"]["startup_effect"]) == pytest.approx(0.1, rel=1e-5)
 
 
+def test_a_factor_split_in_two_gives_the_effect_of_what_the_split_run_adds(tmp_path):
+    # the study's restitution: e = 0.9 settles a denser bed and dissipates less in the swim; the split run swims
+    # with e = 0.9 in a bed settled with 0.5 (particles.settling_restitution)
+    values = dict(VALUES)
+    values["circle.restitution.e0.9"] = per_cycle_x([0.051 * 1.24] * 2)   # +24 %
+    values["circle.restitution_motion.e0.9"] = per_cycle_x([0.051 * 1.05] * 2)   # +5 %
+    text = FAKE + """
+[[campaign.groups]]
+name = "circle.restitution_motion.e0.9"
+set = {{ "particles.restitution" = 0.9, "particles.settling_restitution" = 0.5 }}
+"""
+    out, _ = fake_campaign(tmp_path, values, text=text)
+    result = convergence.analyse(out)
+    c = result["studies"]["circle"]
+    row = rows_by_group(c)["circle.restitution_motion.e0.9"]
+    assert row["combines"] == ["circle.restitution.e0.9"] and np.isnan(row["interaction"])
+    assert row["beyond"]["effect"] == pytest.approx(0.05 - 0.24, rel=1e-9)
+    assert row["beyond"]["varies"] == "particles.settling_restitution: None -> 0.5"
+    assert "restitution_motion" not in c["budget"]["per_factor"]  # a decomposition, not a factor of its own
+    assert c["budget"]["per_factor"]["restitution"] == pytest.approx(0.24)
+    text = "\n".join(convergence.markdown_section(result, out))
+    assert ("- circle.restitution_motion.e0.9 (+5.00 %) against circle.restitution.e0.9 (+24.00 %): what it adds "
+            "(particles.settling_restitution: None -> 0.5) changes x by -19.00 % of the base.") in text
+
+
 def test_a_base_of_one_clear_cycle_gets_its_cycle_noise_from_longer_seed_runs(tmp_path):
     # the study's own case: a 2-cycle base (1 clear cycle after the start-up) beside 3-cycle seed runs
     values = dict(VALUES)

@@ -34,7 +34,10 @@ factor run's:
   (every run with both windows also gets ``startup_effect``, its effect over the start-up window, to show how
   far the two agree). Combinations and ladders use the later window only;
 - interaction: a run whose varied keys are exactly the union of two or three single-factor runs' (same values) is
-  a combination; its interaction = its effect - the sum of theirs. Combinations stay out of the budget;
+  a combination; its interaction = its effect - the sum of theirs. Combinations stay out of the budget. A run
+  that contains one other run's keys and adds its own (its other part not run) gets ``beyond``: its effect minus
+  that run's, the effect of the keys it adds (a factor split in two: restitution in the swim alone, the bed
+  settled as the base's);
 - ladder: a factor run at several levels of one numeric key (frequency 2 -> 1 -> 0.5 Hz) also compares each
   level with the level before it, nearer the base, over their common window (``ladder_steps``: effect and
   verdict as above): the last step says whether the factor has converged at the level before it;
@@ -380,6 +383,13 @@ def analyse_study(name: str, study: dict, runs: dict, skip: int, tolerance: floa
             if inside:
                 row["combines"] = [s["group"] for s in inside]
                 row["interaction"] = float("nan")
+                if len(inside) == 1 and inside[0]["cycles_used"] == row["cycles_used"]:
+                    # what the keys it adds do, on top of that run's: a factor split in two (the restitution of
+                    # the swim alone, the bed settled as the base's: circle.restitution_motion.e0.9)
+                    s = inside[0]
+                    extra = {k: v for k, v in mine.items() if k not in s["_varies"]}
+                    row["beyond"] = {"group": s["group"], "group_effect": s["effect"], "varies": _describe(extra),
+                                     "effect": row["effect"] - s["effect"]}
     ladder_steps(rows, {e["index"]: r for e, r in factor_data if r is not None}, comp, skip, n_base, noise,
                  tolerance)
     combined_factors = {r["factor"] for r in rows if r.get("combines")}
@@ -646,6 +656,11 @@ def markdown_section(result: dict, out: Path) -> list[str]:
             lines.append(f"| {r['group']} | {r.get('varies', '')} | {cycles} | "
                          f"{_pct(r['effect'])} | {inter} | {r['verdict']} |")
         for r in st["factors"]:
+            if r.get("beyond"):
+                b = r["beyond"]
+                lines.append(f"- {r['group']} ({_pct(r['effect'])}) against {b['group']} "
+                             f"({_pct(b['group_effect'])}): what it adds ({b['varies']}) changes "
+                             f"{st['component']} by {_pct(b['effect'])} of the base.")
             if r.get("from_level"):
                 f = r["from_level"]
                 lines.append(f"- Step {f['group']} -> {r['group']} (common window {f['cycles_used']} cycles): "
