@@ -230,7 +230,9 @@ def test_calibrate_runs_the_drag_first_and_compares_with_its_law(tmp_path):
                           calibration_function=campaign_fakes.fake_drag, progress=False)
     assert result["law"].endswith("drag_law.json") and Path(result["law"]).exists()
     rows = read_summary_csv(result["csv"])
-    assert rows[0]["law"] == result["law"]
+    assert not Path(rows[0]["law"]).is_absolute()  # relative to the campaign folder, as the manifest records it
+    assert (tmp_path / "out" / rows[0]["law"]).resolve() == Path(result["law"]).resolve()
+    assert str(tmp_path) not in (tmp_path / "out" / "report.md").read_text()
 
 
 def test_refresh_of_a_calibrated_campaign_takes_its_finished_calibration_law(tmp_path):

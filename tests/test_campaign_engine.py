@@ -65,7 +65,9 @@ def test_the_calibrate_campaign_end_to_end_on_a_tiny_drag(tmp_path):
     # drag opposes the motion at both angles; broadside (90 deg) resists more than along the axis (0 deg)
     assert law.F_par(0.0) > 0 and law.F_perp(np.pi / 2) > law.F_par(0.0)
     rows = read_summary_csv(result["csv"])
-    assert rows[0]["law"] == str(law_path) and rows[0]["status"] == "finished" and rows[0]["rft_x"] != ""
+    # the table names the law relative to the campaign folder (no checkout's absolute path in committed results)
+    assert rows[0]["law"] == f"calibration/{base.drag_digest()}/{law_path.name}"
+    assert rows[0]["status"] == "finished" and rows[0]["rft_x"] != ""
     assert (out / "report.md").exists() and law_path.name in (out / "report.md").read_text()
     # the calibration is keyed by what changes the drag: another gait reuses it
     again = run_campaign(tiny_campaign("campaign.law='calibrate'", "drag.angles_deg=[0, 90]", "drag.travel=0.004",

@@ -31,6 +31,8 @@ Outputs (``compare_campaign``), in ``OUT/comparison/``:
   File attributes: units, conventions, law, campaign name, format "sandswim-comparison" version 1.
 - ``summary.csv``: one row per run, columns ``SUMMARY_COLUMNS`` (relative difference (DEM - p) / |p|, empty
   where |p| < 1e-6; dem_over_rft_* = DEM / RFT likewise; cycles_used: the cycles in the DEM mean).
+A law file (the csv's law, the h5's law attributes) is named as the manifest records it (``recorded_path``: relative
+to the campaign folder), so the committed tables do not carry this checkout's absolute paths.
 Walls: a run's cycles from the first one in which a link corner comes closer than
 ``[campaign.convergence].wall_clearance`` particle diameters to a side wall are left out of its mean (the links
 pass through the container's walls; near one the wall shapes the flow); a run with no clear cycle after the
@@ -323,7 +325,7 @@ def compare_campaign(out_dir, progress=False) -> dict:
             g = cfg["gait"]
             row.update({"gait": g["name"], "amplitude": g["amplitude"], "direction": g["direction"],
                         "frequency_hz": g["frequency"], "cycles": g["cycles"], "frame": cfg["rft"]["frame"],
-                        "law": _law_for(cfg, law)})
+                        "law": _source_for_files(_law_for(cfg, law), out)})
         if not finished:
             rows.append(row)
             continue
@@ -439,7 +441,7 @@ def _contrast_rows(entry: dict, cfg: dict, versus: dict, out: Path) -> list[dict
 def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict, out: Path | None = None) -> Path:
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update({"format": "sandswim-comparison", "format_version": 1, "campaign": manifest["name"],
-                        "law": manifest["law"], "units": json.dumps(UNITS),
+                        "law": _source_for_files(manifest["law"], out), "units": json.dumps(UNITS),
                         "conventions": "phase s = t/T; xi per cycle = xi T; displacement h(0)^-1 h(s) in the "
                                        "run's rft.frame; DEM xi converted with Ad_{beta^-1} xi + "
                                        "beta^-1 dbeta alpha_dot; BL = 3 link lengths"})
@@ -449,7 +451,7 @@ def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict, ou
             g.attrs.update({"digest": entry["digest"], "gait": cfg["gait"]["name"],
                             "amplitude": cfg["gait"]["amplitude"],
                             "direction": cfg["gait"]["direction"], "frequency": cfg["gait"]["frequency"],
-                            "frame": cfg["rft"]["frame"], "law": r["law"], "label": entry["label"],
+                            "frame": cfg["rft"]["frame"], "law": _source_for_files(r["law"], out), "label": entry["label"],
                             "group": entry["group"], "values": json.dumps(entry["values"]),
                             "summary": json.dumps(r["dem"]["summary"]),
                             "rft_unconverged": r["pred"]["rft_unconverged"]})

@@ -101,10 +101,10 @@ def _read_contrast(out: Path) -> list[dict]:
 
 
 def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str:
-    from ..campaign.manifest import recorded_config
+    from ..campaign.manifest import recorded_config, recorded_path
     cfg = manifest["config"]
     lines = [f"# Campaign `{manifest['name']}`", "",
-             f"Config: `{manifest.get('source')}`. Comparison law: `{manifest['law']}`. "
+             f"Config: `{manifest.get('source')}`. Comparison law: `{recorded_path(manifest['law'], out)}`. "
              f"Runs: {len(rows)} ({sum(r['status'] == 'finished' for r in rows)} finished).", "",
              "Units: displacement per cycle in body lengths (BL = 3 link lengths) and radians, in each run's "
              "`rft.frame`; DEM values are the mean over the run's cycles. `dem_over_rft_*` = DEM / nonlinear RFT. "
@@ -147,8 +147,9 @@ def _markdown(manifest, rows, figures, out: Path, swims=(), convergence=None) ->
 
 
 def _html(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str:
-    from ..campaign.manifest import recorded_config
+    from ..campaign.manifest import recorded_config, recorded_path
     esc = html.escape
+    law = recorded_path(manifest["law"], out)
     head = "".join(f"<th>{esc(c)}</th>" for c in TABLE_COLUMNS)
     body = "".join("<tr>" + "".join(f"<td>{esc(_fmt(str(r.get(c, ''))))}</td>" for c in TABLE_COLUMNS) + "</tr>"
                    for r in rows)
@@ -169,7 +170,7 @@ def _html(manifest, rows, figures, out: Path, swims=(), convergence=None) -> str
         from .convergence import html_section
         figs += html_section(convergence, out)
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(manifest['name'])}</title></head><body>"
-            f"<h1>Campaign {esc(manifest['name'])}</h1><p>Comparison law: {esc(str(manifest['law']))}. Units: BL and "
+            f"<h1>Campaign {esc(manifest['name'])}</h1><p>Comparison law: {esc(str(law))}. Units: BL and "
             f"rad per cycle in each run's rft.frame.</p><table border='1'><tr>{head}</tr>{body}</table>"
             f"<p><a href='comparison/summary.csv'>summary.csv</a>, <a href='comparison/comparison.h5'>"
             f"comparison.h5</a></p>{_contrast_html(_read_contrast(out))}{evidence.html_section(out, manifest, rows)}{figs}<h2>Campaign config</h2><pre>{esc(json.dumps(recorded_config(manifest['config'], out), indent=2))}"
@@ -221,6 +222,7 @@ def report_campaign(out_dir) -> dict:
 def draw_swims(out: Path, manifest: dict, csv_path) -> list[dict]:
     """Animation and path plot of every finished swim (module docstring): [{index, label, key, animation,
     path_plot, notes}]; a run whose views cannot be drawn gets a note, not a failed report."""
+    from ..campaign.manifest import resolved_path
     from .compare import run_keys
     from .swim_views import show_run
 
@@ -235,8 +237,8 @@ def draw_swims(out: Path, manifest: dict, csv_path) -> list[dict]:
         view = {"index": index, "label": entry["label"], "key": keys[index], "animation": None,
                 "path_plot": None, "notes": []}
         try:
-            view.update(show_run(out / entry["dir"], out / "comparison" / "swims" / keys[index], law=row["law"],
-                                 reuse=True))
+            view.update(show_run(out / entry["dir"], out / "comparison" / "swims" / keys[index],
+                                 law=resolved_path(row["law"], out), reuse=True))
         except (ValueError, KeyError, OSError, IndexError) as err:
             view["notes"].append(f"views not drawn: {err}")
         view["notes"] = [n.replace(f"{out}{os.sep}", "") for n in view["notes"]]  # relative: the folder can move
