@@ -66,8 +66,9 @@ def test_end_face_stress_inverts_the_law_convention():
 
 
 # ------------------------------------------------------------------------------------------------ fake drag
-def fake_faces(cfg, psi, lengths, speeds):
-    """Face forces (K, S, A, 6, 3) and rest (K, 6, 3) from SIDE and FACE, and the link totals."""
+def fake_faces(cfg, psi, lengths, speeds, side_scale=None, face_scale=None):
+    """Face forces (K, S, A, 6, 3) and rest (K, 6, 3) from SIDE and FACE (times side_scale, face_scale (S,) per
+    speed: default 1), and the link totals."""
     w, h = cfg.robot.link_width, cfg.robot.link_height
     area = w * h
     K, S, A = len(lengths), len(speeds), len(psi)
@@ -80,24 +81,27 @@ def fake_faces(cfg, psi, lengths, speeds):
         rest[k, 4] = [0, 0, 3.0 * L]                         # the bed holds the link up, the top is pressed down
         rest[k, 5] = [0, 0, -1.0 * L]
     mean = np.repeat(np.repeat(rest[:, None, None], S, axis=1), A, axis=2).copy()
+    side_scale = np.ones(S) if side_scale is None else np.asarray(side_scale, float)
+    face_scale = np.ones(S) if face_scale is None else np.asarray(face_scale, float)
     for a, p in enumerate(psi):
         side = np.array([-SIDE.F_par(p), -SIDE.F_perp(p), 0.0])  # per length, opposing the motion
         for k, L in enumerate(lengths):
             for f, share in zip(F.LONG_FACES, LONG_SHARES):
-                mean[k, :, a, f] += share * side * L
+                mean[k, :, a, f] += share * side_scale[:, None] * side * L
             for f, phi in ((1, p), (0, np.pi - p)):          # +x leads at phi = psi, -x trails at pi - psi
                 n = F.FACE_NORMALS[f]
-                mean[k, :, a, f] += area * (-FACE.normal(phi) * n - FACE.tangential(phi) * np.array([0, 1.0, 0]))
+                stress = -FACE.normal(phi) * n - FACE.tangential(phi) * np.array([0, 1.0, 0])
+                mean[k, :, a, f] += area * face_scale[:, None] * stress
     total = mean.sum(axis=3)
     return mean, rest, total
 
 
-def fake_measured(cfg):
+def fake_measured(cfg, side_scale=None, face_scale=None):
     psi = np.radians(np.asarray(cfg.drag.angles_deg, float))
     speeds = np.asarray(cfg.drag.speeds, float)
     factors = np.asarray(cfg.drag.lengths_in_links, float)
     lengths = factors * cfg.robot.link_length
-    mean_f, rest, total = fake_faces(cfg, psi, lengths, speeds)
+    mean_f, rest, total = fake_faces(cfg, psi, lengths, speeds, side_scale, face_scale)
     shape = mean_f.shape[:3]
     comps = {"F_par": -total[..., 0], "F_perp": -total[..., 1], "F_lift": total[..., 2]}
     small = {c: np.full(shape, 1e-4) for c in comps}
@@ -195,6 +199,30 @@ def test_fake_drag_files(fake_drag):
         np.testing.assert_allclose(ser["face_force"][()].sum(axis=1), ser["force"][()], rtol=1e-12)
     assert (out / "drag_law.png").stat().st_size > 0
     json.dumps(summary)
+
+
+def test_faster_speeds_get_their_own_face_split_law(tmp_path):
+    """Two speeds, the faster with the side law x 1.5 and the end faces x 2 (a changed shape, as rate dependence
+    would make it): drag_law_v2.json is the slow speed's law (the calibration), drag_law_v2_U0.3.json the fast
+    one's. Both forms are linear in C_S, C_F, C_L, so the fast law's coefficients are the scaled ones and gamma is
+    unchanged: a closed form for the fit at a speed other than the law speed."""
+    from validation.runs.drag import analyse_and_write, v2_law_name
+    cfg = load_config(CONFIGS / "drag_ci_small_link.toml",
+                      {"drag": {"angles_deg": [0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0], "speeds": [0.04, 0.3],
+                                "lengths_in_links": [1.0]}})
+    summary = analyse_and_write(cfg, tmp_path, fake_measured(cfg, side_scale=[1.0, 1.5], face_scale=[1.0, 2.0]))
+    assert summary["files"]["v2"] == "drag_law_v2.json" and summary["files"]["v2_0.3"] == v2_law_name(0.3)
+    for name, side_k, face_k, speed in (("drag_law_v2.json", 1.0, 1.0, 0.04), (v2_law_name(0.3), 1.5, 2.0, 0.3)):
+        law = load_law(str(tmp_path / name))
+        np.testing.assert_allclose([law.side.C_S, law.side.C_F, law.side.C_L, law.side.gamma],
+                                   [side_k * SIDE.C_S, side_k * SIDE.C_F, side_k * SIDE.C_L, SIDE.gamma], rtol=1e-6)
+        for got, want in ((law.end_face.leading, FACE.leading), (law.end_face.trailing, FACE.trailing)):
+            np.testing.assert_allclose([got.C_S, got.C_F, got.C_L, got.gamma],
+                                       [face_k * want.C_S, face_k * want.C_F, face_k * want.C_L, want.gamma],
+                                       rtol=1e-6, atol=1e-6)
+        doc = json.loads((tmp_path / name).read_text())
+        assert doc["speed"] == speed and f"U = {speed:g} m/s" in doc["provenance"]
+    assert json.loads((tmp_path / v2_law_name(0.3)).read_text())["name"].endswith("-U0.3")
 
 
 def test_fake_drag_v2_law_runs_in_the_rft(fake_drag):

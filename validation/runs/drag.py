@@ -35,11 +35,13 @@ rest. Means over the same steady window (block errors, also of the long-face and
   (F_par, F_perp) of their summed force / link length, Maladen-fitted (``fit_maladen``) at every speed;
 - the end faces give the END-FACE law: the leading face (v.n_out > 0: +x for psi in [0, 90) deg; +x also at 90)
   at phi = psi and the trailing face at phi = pi - psi, with N, T their stresses in excess of rest per unit face
-  area (link_width x link_height), fitted with ``fit_end_face`` (EndFaceMaladen) at the law speed;
+  area (link_width x link_height), fitted with ``fit_end_face`` (EndFaceMaladen) at every speed;
   both on the dragged length closest to the robot's link (``reference_length_index``);
-- ``drag_law_v2.json`` (sandswim-law/2: side + end_face, length_unit "m", applied to the config's robot with the
-  inner faces shielded) BESIDE ``drag_law.json``, which stays the sandswim-law/1 whole-link fit (F / L of one
-  length, or the two-length side law f);
+- ``drag_law_v2.json`` (sandswim-law/2: side + end_face at the law speed, length_unit "m", applied to the config's
+  robot with the inner faces shielded) BESIDE ``drag_law.json``, which stays the sandswim-law/1 whole-link fit
+  (F / L of one length, or the two-length side law f); the same face-split law at each faster speed U in
+  ``drag_law_v2_U<U>.json`` (``v2_law_name``): a prediction with it beside the calibrated one shows what the
+  rate dependence does to RFT's answer (a law scaled as a whole moves no RFT swimmer; a changed shape does);
 - with two or more lengths, the two-length difference F_end is a cross-check of the end faces' measured force:
   they agree when |F_end - F_end faces| <= 3 combined standard errors + 2 END_ZONE_DIAMETERS d / L |F_long| (the
   difference also counts the long faces' end zones, a band of about one diameter at each end, as end force).
@@ -626,15 +628,21 @@ def face_analysis(cfg, res: dict, faces: dict) -> dict:
         except ValueError as err:
             whole_fits.append((None, {"error": str(err)}))
     out["whole_fits"] = whole_fits
-    # end-face law from the leading (phi = psi) and trailing (phi = pi - psi) faces at the law speed
+    # end-face law from the leading (phi = psi) and trailing (phi = pi - psi) faces, at every speed like the side
+    # law (the law file is the law speed's; the others show rate dependence in a prediction: drag_law_v2_<U>.json)
     phi = np.concatenate([phi_lead, phi_trail])
+    end_fits = []
+    for si in range(speeds.size):
+        n_si = np.concatenate([N["leading"][ref, si], N["trailing"][ref, si]])
+        t_si = np.concatenate([T["leading"][ref, si], T["trailing"][ref, si]])
+        try:
+            end_fits.append(fit_end_face(phi, n_si, t_si, units="N/m^2 (force per unit face area)"))
+        except ValueError as err:
+            end_fits.append((None, {"error": str(err)}))
+    out["end_fits"], out["end_fit"] = end_fits, end_fits[li]
     n_data = np.concatenate([N["leading"][ref, li], N["trailing"][ref, li]])
     t_data = np.concatenate([T["leading"][ref, li], T["trailing"][ref, li]])
     out["end_face_data"] = {"phi": phi, "normal": n_data, "tangential": t_data}
-    try:
-        out["end_fit"] = fit_end_face(phi, n_data, t_data, units="N/m^2 (force per unit face area)")
-    except ValueError as err:
-        out["end_fit"] = (None, {"error": str(err)})
     try:
         out["end_table"] = end_face_table(phi, n_data, np.maximum(t_data, 0.0))
     except ValueError as err:
@@ -741,11 +749,13 @@ def _write_outputs(cfg, out: Path, res: dict) -> dict:
                   f"{', '.join(f'{x:g}' for x in res['link_length'])} m (end faces excluded)" if not includes_ends
                   else f"total force / link length of one {res['link_length'][0]:g} m link: the law INCLUDES the "
                        "two blunt end faces (give two drag.lengths_in_links to separate them)")
-    base = (f"sandswim drag, DEM link-drag calibration, drag digest {digest}; link "
-            f"{cfg.robot.link_length:g} x {cfg.robot.link_width:g} x {cfg.robot.link_height:g} m at "
-            f"{cfg.robot.burial_depth:g} m burial in {cfg.particles.diameter:g} m spheres "
-            f"(E = {cfg.particles.youngs_modulus:g} Pa); Maladen fit at U = {speeds[li]:g} m/s "
-            f"(inertial number {res['inertial_number'][li]:.3g})")
+    def base_at(si):
+        return (f"sandswim drag, DEM link-drag calibration, drag digest {digest}; link "
+                f"{cfg.robot.link_length:g} x {cfg.robot.link_width:g} x {cfg.robot.link_height:g} m at "
+                f"{cfg.robot.burial_depth:g} m burial in {cfg.particles.diameter:g} m spheres "
+                f"(E = {cfg.particles.youngs_modulus:g} Pa); Maladen fit at U = {speeds[si]:g} m/s "
+                f"(inertial number {res['inertial_number'][si]:.3g})")
+    base = base_at(li)
     provenance = f"{base}; {basis_text}"
 
     # ---- law files
@@ -772,9 +782,11 @@ def _write_outputs(cfg, out: Path, res: dict) -> dict:
     if psi.size >= 2:
         law_paths["tabulated"] = _write_json(out / "drag_law_tabulated.json", tab_doc)
     if "faces" in res:
-        v2 = _law_v2_doc(cfg, res, base)
-        if v2 is not None:
-            law_paths["v2"] = _write_json(out / "drag_law_v2.json", v2)
+        for si, u in enumerate(speeds):
+            v2 = _law_v2_doc(cfg, res, base_at(si), si)
+            if v2 is not None:
+                key, name = ("v2", "drag_law_v2.json") if si == li else (f"v2_{u:g}", v2_law_name(u))
+                law_paths[key] = _write_json(out / name, v2)
 
     # ---- HDF5
     h5_path = out / "drag.h5"
@@ -937,13 +949,20 @@ def _fit_entry(fit, r2):
     return {"C_S": fit.C_S, "C_F": fit.C_F, "C_L": fit.C_L, "gamma": fit.gamma, "r2": r2}
 
 
-def _law_v2_doc(cfg, res, provenance):
-    """The sandswim-law/2 file of the face split (side law from the long faces, end-face law from the end faces),
-    applied to the config's robot with the inner faces shielded; None when either fit failed."""
+def v2_law_name(speed: float) -> str:
+    """The file of the face-split law fitted at a drag speed other than the law speed, e.g.
+    drag_law_v2_U0.3.json (0.3 m/s): the same law at the swimmer's faster link speeds, to predict with beside the
+    calibrated one (rate dependence in RFT's terms)."""
+    return f"drag_law_v2_U{speed:g}.json"
+
+
+def _law_v2_doc(cfg, res, provenance, si):
+    """The sandswim-law/2 file of the face split at drag speed index ``si`` (side law from the long faces,
+    end-face law from the end faces), applied to the config's robot with the inner faces shielded; None when
+    either fit failed."""
     fc = res["faces"]
-    li = res["law_speed_index"]
-    side, side_r2 = fc["side_fits"][li]
-    face, face_r2 = fc["end_fit"]
+    side, side_r2 = fc["side_fits"][si]
+    face, face_r2 = fc["end_fits"][si]
     if side is None or face is None:
         return None
     L = res["link_length"][fc["reference_length_index"]]
@@ -955,11 +974,12 @@ def _law_v2_doc(cfg, res, provenance):
     side = Maladen(C_S=side.C_S, C_F=side.C_F, C_L=side.C_L, gamma=side.gamma, name=f"dem-drag-side-{cfg.drag_digest()}",
                    provenance=text, units="N/m (force per unit length)")
     face = type(face)(leading=face.leading, trailing=face.trailing, provenance=text, units=face.units)
-    law = LawWithEndFaces(side=side, end_face=face, length_unit="m", name=f"dem-drag-v2-{cfg.drag_digest()}",
+    at = "" if si == res["law_speed_index"] else f"-U{res['speed'][si]:g}"
+    law = LawWithEndFaces(side=side, end_face=face, length_unit="m", name=f"dem-drag-v2-{cfg.drag_digest()}{at}",
                           provenance=text, units="side N/m, end_face N/m^2",
                           **face_dimensions(cfg.geometry(), "m"))
     doc = law.to_dict()
-    doc.update({"r2": {"side": side_r2, "end_face": face_r2}, "speed": float(res["speed"][li]),
+    doc.update({"r2": {"side": side_r2, "end_face": face_r2}, "speed": float(res["speed"][si]),
                 "config_digest": cfg.drag_digest(), "includes_end_faces": False,
                 "v1_law": "drag_law.json (sandswim-law/1: " + (
                     "the whole-link fit, end faces included)" if res["law_basis"] == "total" else
