@@ -6,7 +6,7 @@ import json
 import pytest
 
 from validation.analysis import evidence
-from validation.analysis.compare import paper_agreement
+from validation.analysis.compare import dem_over_laws, paper_agreement
 
 
 def row(index, gait, amplitude, label, prediction, x, dem_x, theta=0.0, dem_theta=0.0):
@@ -38,6 +38,20 @@ def test_agreement_counts_the_goal_only_where_it_applies_and_the_sign_everywhere
     assert [m.split(" (")[0] for m in misses] == ["Miss: run 1", "Miss: run 3", "Miss: run 4"]
     assert "wrong sign" in misses[2]
     assert paper_agreement([])["statements"] == ["Agreement: no finished run."]
+
+
+def test_dem_over_each_law_uses_the_main_component_and_every_label():
+    rows = [row(0, "circle", 1.0, "campaign", "rft", 0.050, 0.040),
+            row(0, "circle", 1.0, "campaign", "connection", 0.060, 0.040),        # not nonlinear RFT: not used
+            row(0, "circle", 1.0, "viscous", "rft", 0.020, 0.040),
+            row(3, "figure8", 1.0, "campaign", "rft", 0.3, 0.0, -0.60, -0.30),    # theta: 0.5
+            row(3, "figure8", 1.0, "viscous", "rft", 0.3, 0.0, 0.0, -0.30)]       # |RFT theta| ~ 0: no ratio
+    r = dem_over_laws(rows)
+    assert r["labels"] == ["campaign", "viscous"]
+    by = {e["index"]: e for e in r["runs"]}
+    assert by[0]["component"] == "x" and by[0]["ratio"] == pytest.approx({"campaign": 0.8, "viscous": 2.0})
+    assert by[3]["component"] == "theta" and by[3]["ratio"]["campaign"] == pytest.approx(0.5)
+    assert by[3]["ratio"]["viscous"] != by[3]["ratio"]["viscous"]  # NaN
 
 
 def test_evidence_reads_each_run_and_calibration(tmp_path):

@@ -451,7 +451,8 @@ def write_comparison(path: Path, manifest: dict, per_run: dict, sweeps: dict, ou
             g.attrs.update({"digest": entry["digest"], "gait": cfg["gait"]["name"],
                             "amplitude": cfg["gait"]["amplitude"],
                             "direction": cfg["gait"]["direction"], "frequency": cfg["gait"]["frequency"],
-                            "frame": cfg["rft"]["frame"], "law": _source_for_files(r["law"], out), "label": entry["label"],
+                            "frame": cfg["rft"]["frame"], "law": _source_for_files(r["law"], out),
+                            "label": entry["label"],
                             "group": entry["group"], "values": json.dumps(entry["values"]),
                             "summary": json.dumps(r["dem"]["summary"]),
                             "rft_unconverged": r["pred"]["rft_unconverged"]})
@@ -609,6 +610,25 @@ def paper_agreement(rows) -> dict:
                           f"{spread_text(e['dem_std'])} vs nonlinear RFT {e['predicted']:.4g} ({_pct_text(e['reldiff'])}"
                           f"{'' if e['sign_right'] else ', wrong sign'}).")
     return {"runs": runs, "summary": summary, "statements": statements}
+
+
+def dem_over_laws(rows) -> dict:
+    """DEM / nonlinear RFT of each run's main component (``main_component``) for every law label of contrast.csv's
+    rows (strings or numbers): how far each law is from the DEM side by side (1 = agreement; NaN where |RFT| <
+    SMALL). Returns {labels: [law labels in the rows' order], runs: [{index, label, component, ratio: {law
+    label: DEM / RFT}}] in the rows' order}."""
+    labels, runs = [], {}
+    for r in rows:
+        if r["prediction"] != "rft":
+            continue
+        comp = main_component(r["gait"])
+        dem, pred = _num(r[f"dem_{comp}"]), _num(r[comp])
+        if r["law_label"] not in labels:
+            labels.append(r["law_label"])
+        run = runs.setdefault(int(r["index"]), {"index": int(r["index"]), "label": r["label"], "component": comp,
+                                                 "ratio": {}})
+        run["ratio"][r["law_label"]] = dem / pred if abs(pred) > SMALL else float("nan")
+    return {"labels": labels, "runs": list(runs.values())}
 
 
 def _pct_text(rel: float) -> str:

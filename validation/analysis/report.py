@@ -20,8 +20,8 @@ import os
 from pathlib import Path
 
 from . import evidence
-from .compare import (COMPONENTS, PREDICTIONS, compare_campaign, load_comparison, paper_agreement, paper_contrast,
-                      read_summary_csv, spread_text)
+from .compare import (COMPONENTS, PREDICTIONS, compare_campaign, dem_over_laws, load_comparison, paper_agreement,
+                      paper_contrast, read_summary_csv, spread_text)
 
 TABLE_COLUMNS = (["index", "label", "status", "gait", "amplitude", "direction", "frequency_hz"]
                  + [f"dem_{c}" for c in COMPONENTS] + [f"rft_{c}" for c in COMPONENTS]
@@ -55,6 +55,20 @@ def _contrast_table(rows) -> tuple[list[tuple[str, str]], list[list[str]]]:
     return list(laws.items()), table
 
 
+def _ratio_table(rows) -> tuple[list[str], list[list[str]]]:
+    """(header, cells) of ``dem_over_laws``: one row per run, one column per law."""
+    ratios = dem_over_laws(rows)
+    head = ["run", "component"] + [f"DEM / {label}" for label in ratios["labels"]]
+    cells = [[f"{r['index']}: {r['label']}", r["component"]]
+             + [f"{r['ratio'][lab]:.3g}" if lab in r["ratio"] else "" for lab in ratios["labels"]]
+             for r in ratios["runs"]]
+    return head, cells
+
+
+RATIO_TEXT = ("DEM / nonlinear RFT of each run's main component (x; θ for a figure-eight), by law: 1 is agreement, "
+              "below 1 the law over-predicts.")
+
+
 def _contrast_markdown(rows) -> list[str]:
     if not rows:
         return []
@@ -76,6 +90,9 @@ def _contrast_markdown(rows) -> list[str]:
               "Issue 11 item 6's goal: the DEM within 15 % of the DEM-calibrated RFT for circles up to 1 rad (x) "
               "and the figure-eight's rotation (θ), the sign right for every gait. Here, per prediction:", ""]
     lines += [f"- {s}" for s in paper_agreement(rows)["statements"]] + [""]
+    head, cells = _ratio_table(rows)
+    lines += [RATIO_TEXT, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(c) + " |" for c in cells] + [""]
     return lines
 
 
@@ -89,10 +106,14 @@ def _contrast_html(rows) -> str:
     items = "".join(f"<li><code>{esc(lab)}</code>: {esc(d)}</li>" for lab, d in laws)
     said = "".join(f"<li>{esc(s)}</li>" for s in paper_contrast(rows)["statements"])
     agree = "".join(f"<li>{esc(s)}</li>" for s in paper_agreement(rows)["statements"])
+    ratio_head, ratio_cells = _ratio_table(rows)
+    ratios = ("<p>" + esc(RATIO_TEXT) + "</p><table border='1'><tr>" + "".join(f"<th>{esc(c)}</th>" for c in ratio_head)
+              + "</tr>" + "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in r) + "</tr>" for r in ratio_cells)
+              + "</table>")
     return (f"<h2>Contrast</h2><p>Every finished run predicted with each law, in the run's rft.frame (DEM: mean ± "
             f"std over cycles; <a href='comparison/contrast.csv'>contrast.csv</a>).</p><ul>{items}</ul>"
             f"<table border='1'><tr>{head}</tr>{body}</table><h3>The paper's contrast, measured</h3><ul>{said}</ul>"
-            f"<h3>The agreement question, measured</h3><ul>{agree}</ul>")
+            f"<h3>The agreement question, measured</h3><ul>{agree}</ul>{ratios}")
 
 
 def _read_contrast(out: Path) -> list[dict]:
