@@ -179,7 +179,13 @@ def test_the_report_has_the_contrast_and_the_measured_paper_answers(contrast_cam
     assert "## Contrast" in report and "### The paper's contrast, measured" in report
     assert "Unit circle, run 0 (cw: cw circle, middle frame)" in report and "Butterfly, run 2" in report
     contrast, evidence = report.split("## Evidence")
+    from validation.analysis.report import RATIO_TEXT
+    contrast, ratios = contrast.split(RATIO_TEXT)
     assert contrast.count("| 0: ") == len(LABELS)  # one table row per law for run 0
+    # then one row per run of DEM / RFT by law; a viscous law is scale-free, so x 7 gives the same ratio
+    head, *ratio_rows = [line.strip("| ").split(" | ") for line in ratios.splitlines() if line.startswith("| ")]
+    assert len(ratio_rows) == 3 and all(len(r) == 2 + len(LABELS) for r in ratio_rows)
+    assert all(r[head.index("DEM / viscous")] == r[head.index("DEM / viscous_x7")] for r in ratio_rows)
     assert "### The agreement question, measured" in contrast
     assert "- Agreement with the comparison law (goal: circles up to 1 rad" in contrast
     assert "- Agreement with its side law alone (no end faces)" in contrast
