@@ -262,7 +262,7 @@ def calibration_statements(cals: list[dict]) -> list[str]:
             f"end faces' share of F_par at psi = 0: {_f(c['end_share_F_par_psi0'], '{:.0%}') or 'not measured'}; "
             + (f"return pass through its own wake / first pass (horizontal force): {wake[1]:.3g} "
                f"(range {wake[0]:.3g} to {wake[2]:.3g})." if wake else
-               "no return pass (drag.return_pass = false): the wake's size is not measured."))
+               "no return pass in this drag (drag.return_pass = false): it does not size the wake."))
     return said
 
 
@@ -285,7 +285,9 @@ def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
              "number (upper estimate; quasi-static below about 1e-3, inertial above about 0.1), the least distance "
              "of a link corner to a side wall in particle diameters and the cycles kept clear of the walls, the "
              "surface over the middle link at the end against the nominal cover, and the share of the held "
-             "robot's weight the particles carry.", ""]
+             "robot's weight the particles carry. The depth's variation over the link's own height is in the law "
+             "already (a calibration drags the same link at the same burial); what a swim can change is the "
+             "cover, which the surface columns measure.", ""]
     if runs:
         lines += _markdown_table(RUN_TABLE, run_table(runs)) + [""]
     forces = force_table(runs)
