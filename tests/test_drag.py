@@ -382,3 +382,16 @@ def test_return_pass_force_opposes_the_return_motion(wake_drags):
         np.testing.assert_array_equal(h5["wake/first_F_perp"][()], h5["F_perp"][()])
     assert case["first"]["F_perp"] == on["per_speed"][0]["F_perp_90"] * cfg.robot.link_length
     assert 0 < case["return_over_first"]["horizontal"] < 5
+
+
+def test_mobilization_travel_of_an_exponential_rise_is_its_closed_form():
+    """|F|(s) = F_inf (1 - exp(-s / lam)) reaches the fraction q of F_inf at s = -lam ln(1 - q); a series that
+    never gets there gives NaN. Direction-free: the force points along psi = 30 deg."""
+    from validation.runs.drag import mobilization_travel
+    lam, f_inf = 0.004, 7.0
+    s = np.linspace(0.0, 0.04, 40001)
+    mag = f_inf * (1.0 - np.exp(-s / lam))
+    force = np.stack([mag * np.cos(0.5236), mag * np.sin(0.5236), np.full_like(s, 3.0)], axis=1)
+    got = mobilization_travel(s, force, f_inf, fractions=(0.5, 0.9))
+    np.testing.assert_allclose(got, [lam * np.log(2.0), lam * np.log(10.0)], atol=2e-6)
+    assert np.isnan(mobilization_travel(s, force, 2.0 * f_inf, fractions=(0.9,))[0])

@@ -84,9 +84,16 @@ def test_evidence_reads_each_run_and_calibration(tmp_path):
                             {"speed": 0.3, "mean_ratio_to_slowest": 1.31}],
         "faces": {"psi_deg": [0.0, 45.0, 90.0], "split": {"end_share_F_par": [0.65, 0.7, -4.9]}},
         "wake": {"return_pass": True, "ratio_horizontal_min": 0.7, "ratio_horizontal_mean": 0.8,
-                 "ratio_horizontal_max": 0.9}}))
+                 "ratio_horizontal_max": 0.9},
+        # two lengths (x 2 first), two speeds, three angles, fractions 0.5 and 0.9: the link at the law speed counts
+        "setup": [{"length_factor": 2.0}, {"length_factor": 1.0}],
+        "per_speed": [{"speed": 0.04}, {"speed": 0.3}],
+        "mobilization": {"fractions": [0.5, 0.9],
+                         "travel": [[[[0.001, 0.05]] * 3, [[0.0, 0.0]] * 3],
+                                    [[[0.001, 0.011], [0.002, None], [0.0005, 0.0061]], [[0.0, 0.0]] * 3]]}}))
     (said,) = evidence.calibration_statements(evidence.calibration_evidence(tmp_path))
     assert "30 cm/s: 1.31x" in said and "psi = 0: 65%" in said and "first pass (horizontal force): 0.8" in said
+    assert "90 % of the steady force at the law speed (the link; RFT assumes it at once): 6.1-11.0 mm" in said
     lines = evidence.markdown_section(tmp_path, manifest, rows)
     assert lines[0].startswith("## Evidence") and any(line.startswith("| 0: circle.base |") for line in lines)
     assert evidence.markdown_section(tmp_path / "empty", {"runs": []}, []) == []

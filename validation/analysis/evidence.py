@@ -147,8 +147,22 @@ def calibration_evidence(out: Path, evidence_drags=()) -> list[dict]:
             "rate": [(r["speed"], r["mean_ratio_to_slowest"]) for r in d.get("rate_dependence") or []],
             "end_share_F_par_psi0": share[psi.index(0.0)] if share and 0.0 in psi else None,
             "wake_ratio": ((_get(d, "wake", "ratio_horizontal_min"), _get(d, "wake", "ratio_horizontal_mean"),
-                            _get(d, "wake", "ratio_horizontal_max")) if _get(d, "wake", "return_pass") else None)})
+                            _get(d, "wake", "ratio_horizontal_max")) if _get(d, "wake", "return_pass") else None),
+            "mobilization_90": _mobilization_range(d)})
     return found
+
+
+def _mobilization_range(summary: dict):
+    """(least, largest) travel [m] over the angles to 90 % of the steady force (drag_summary.json
+    ``mobilization``) of the link closest to the robot's own (length factor 1) at the law speed; None without."""
+    mob, factors = summary.get("mobilization"), [s.get("length_factor") for s in summary.get("setup") or []]
+    speeds = [s.get("speed") for s in summary.get("per_speed") or []]
+    if not mob or 0.9 not in mob["fractions"] or not factors or summary.get("law_speed") not in speeds:
+        return None
+    k = int(np.argmin(np.abs(np.asarray(factors, float) - 1.0)))
+    travel = [row[mob["fractions"].index(0.9)] for row in mob["travel"][k][speeds.index(summary["law_speed"])]]
+    travel = [t for t in travel if t is not None]
+    return (min(travel), max(travel)) if travel else None
 
 
 def _num(value):
@@ -260,6 +274,9 @@ def calibration_statements(cals: list[dict]) -> list[str]:
             f"{c['kind'].capitalize()} `{c['folder']}` (law speed {100 * (c['law_speed'] or 0):g} cm/s, inertial number "
             f"{inertial or 'not recorded'}): forces at the faster speeds over the slowest: {rate or 'one speed only'}; "
             f"end faces' share of F_par at psi = 0: {_f(c['end_share_F_par_psi0'], '{:.0%}') or 'not measured'}; "
+            + (f"travel from rest to 90 % of the steady force at the law speed (the link; RFT assumes it at "
+               f"once): {1e3 * c['mobilization_90'][0]:.1f}-{1e3 * c['mobilization_90'][1]:.1f} mm over the "
+               f"angles; " if c.get("mobilization_90") else "")
             + (f"return pass through its own wake / first pass (horizontal force): {wake[1]:.3g} "
                f"(range {wake[0]:.3g} to {wake[2]:.3g})." if wake else
                "no return pass in this drag (drag.return_pass = false): it does not size the wake."))

@@ -71,6 +71,10 @@ ratio_*, se_ratio_*, ratio_horizontal [1], with faces long_first, end_first, lon
 return_force. drag_summary.json ``wake``: those per (length, speed, psi) under ``cases`` and the range of the
 horizontal ratio; ``drag_wake.png`` (``wake_figure``).
 
+Mobilisation (drag_summary.json ``mobilization``): per (length, speed, psi) the travel from rest at which the
+horizontal force first reaches 50 % and 90 % of its steady mean (``mobilization_travel``): RFT's force is the steady
+one at once, the DEM's builds up over this distance, which a swimmer's strokes must be long beside.
+
 Inertial number (reported per speed): I = gamma_dot d / sqrt(P / rho) with gamma_dot = U / d (the brief's
 estimate; then I = U / sqrt(P / rho), independent of d), P = phi rho g z the lithostatic pressure at the depth z
 of the link's centre below the free surface (z = burial_depth + link_height / 2), phi the bed's measured packing
@@ -200,6 +204,28 @@ def inertial_number(speed, cfg, packing_fraction: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------- averaging
+#: fractions of the steady horizontal force whose first reach ``mobilization_travel`` reports
+MOBILIZATION_FRACTIONS = (0.5, 0.9)
+
+
+def mobilization_travel(travelled: np.ndarray, force: np.ndarray, steady: float,
+                        fractions=MOBILIZATION_FRACTIONS) -> np.ndarray:
+    """Travel [m] at which the link's horizontal force |(F_x, F_y)| first reaches each fraction of its steady
+    value ``steady`` [N] (NaN where it never does): how far a link must move from rest before the granular drag
+    is mobilised. RFT assumes the steady force at once; a swimmer's links reverse within a stroke, so a
+    mobilisation distance that is not small beside the stroke lowers the DEM's forces against the law's. A drag
+    starts at full speed, so its impact spike can pass a fraction at once (travel 0, as at 30 cm/s in the
+    validation bed); the slow law speed's value is the granular build-up.
+    travelled (n,), force (n, 3) world-frame force (chunk means of the series)."""
+    horizontal = np.hypot(force[:, 0], force[:, 1])
+    out = np.full(len(fractions), np.nan)
+    for i, q in enumerate(fractions):
+        hit = np.flatnonzero(horizontal >= q * steady)
+        if hit.size:
+            out[i] = travelled[hit[0]]
+    return out
+
+
 def steady_mean(values: np.ndarray, travelled: np.ndarray, travel: float, steady_start: float, blocks: int):
     """(mean, standard error) over samples with travelled >= steady_start x travel, by block averaging.
 
@@ -932,6 +958,15 @@ def _summary(cfg, res, provenance) -> dict:
            "max_overlap_over_diameter": float(ov[:, 1].max()) if ov.size else None,
            "lammps_reference": {"F_perp_90_over_F_par_0": 2.1, "F_perp_45_over_max": 0.9,
                                 "note": "one 14.7 cm link, 5.5 cm burial, 4 cm/s, 6 mm spheres (REFERENCE.md 6)"}}
+    mob = np.full(worst.shape + (len(MOBILIZATION_FRACTIONS),), np.nan)
+    for (k, si, a), rec in res["series"].items():
+        steady = float(np.hypot(res["mean"]["F_par"][k, si, a], res["mean"]["F_perp"][k, si, a]))
+        mob[k, si, a] = mobilization_travel(np.asarray(rec["travelled"]), np.asarray(rec["force"]), steady)
+    out["mobilization"] = {"fractions": list(MOBILIZATION_FRACTIONS),
+                           "travel": np.where(np.isnan(mob), None, mob).tolist(),
+                           "units": "m, (length, speed, psi, fraction)",
+                           "note": "travel from rest at which the horizontal force (series chunk means) first "
+                                   "reaches each fraction of its steady mean (mobilization_travel; null: never)"}
     if "side" in res:
         out["end_face"] = {"F_par": res["end"]["F_par"].tolist(), "F_perp": res["end"]["F_perp"].tolist(),
                            "se_F_par": res["end"]["se_F_par"].tolist(),
