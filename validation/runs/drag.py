@@ -657,17 +657,16 @@ def face_analysis(cfg, res: dict, faces: dict) -> dict:
     # end-face law from the leading (phi = psi) and trailing (phi = pi - psi) faces, at every speed like the side
     # law (the law file is the law speed's; the others show rate dependence in a prediction: drag_law_v2_<U>.json)
     phi = np.concatenate([phi_lead, phi_trail])
+    normal = [np.concatenate([N["leading"][ref, si], N["trailing"][ref, si]]) for si in range(speeds.size)]
+    tangential = [np.concatenate([T["leading"][ref, si], T["trailing"][ref, si]]) for si in range(speeds.size)]
     end_fits = []
-    for si in range(speeds.size):
-        n_si = np.concatenate([N["leading"][ref, si], N["trailing"][ref, si]])
-        t_si = np.concatenate([T["leading"][ref, si], T["trailing"][ref, si]])
+    for n_si, t_si in zip(normal, tangential):
         try:
             end_fits.append(fit_end_face(phi, n_si, t_si, units="N/m^2 (force per unit face area)"))
         except ValueError as err:
             end_fits.append((None, {"error": str(err)}))
     out["end_fits"], out["end_fit"] = end_fits, end_fits[li]
-    n_data = np.concatenate([N["leading"][ref, li], N["trailing"][ref, li]])
-    t_data = np.concatenate([T["leading"][ref, li], T["trailing"][ref, li]])
+    n_data, t_data = normal[li], tangential[li]
     out["end_face_data"] = {"phi": phi, "normal": n_data, "tangential": t_data}
     try:
         out["end_table"] = end_face_table(phi, n_data, np.maximum(t_data, 0.0))
