@@ -155,12 +155,12 @@ def calibration_evidence(out: Path, evidence_drags=()) -> list[dict]:
 def _mobilization_range(summary: dict):
     """(least, largest) travel [m] over the angles to 90 % of the steady force (drag_summary.json
     ``mobilization``) of the link closest to the robot's own (length factor 1) at the law speed; None without."""
+    from ..runs.drag import reference_length_index
     mob, factors = summary.get("mobilization"), [s.get("length_factor") for s in summary.get("setup") or []]
     speeds = [s.get("speed") for s in summary.get("per_speed") or []]
     if not mob or 0.9 not in mob["fractions"] or not factors or summary.get("law_speed") not in speeds:
         return None
-    k = int(np.argmin(np.abs(np.asarray(factors, float) - 1.0)))
-    travel = [row[mob["fractions"].index(0.9)] for row in mob["travel"][k][speeds.index(summary["law_speed"])]]
+    travel = [row[mob["fractions"].index(0.9)] for row in mob["travel"][reference_length_index(factors)][speeds.index(summary["law_speed"])]]
     travel = [t for t in travel if t is not None]
     return (min(travel), max(travel)) if travel else None
 
