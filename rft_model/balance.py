@@ -87,25 +87,33 @@ def regularisation_speed(alpha_dot, quadrature, link_length=BODY_LINK_LENGTH):
     return quadrature.regularisation * np.linalg.norm(alpha_dot, axis=-1, keepdims=True) * 3 * link_length
 
 
-def link_wrenches(law: ForceLaw, alpha, alpha_dot, xi, quadrature=Quadrature(), link_length=BODY_LINK_LENGTH):
-    """Force (x, y) and torque about each link's midpoint, body frame, shape (M, 3 links, 3)."""
+def link_wrenches(law: ForceLaw, alpha, alpha_dot, xi, quadrature=Quadrature(), link_length=BODY_LINK_LENGTH,
+                  element_scale=None, face_scale=None):
+    """Force (x, y) and torque about each link's midpoint, body frame, shape (M, 3 links, 3).
+
+    ``element_scale`` (M, 3, n): a factor on the side law's force at each of n midpoint elements per link (the
+    midpoint quadrature with n elements is then used); ``face_scale`` (M, 6): a factor on each end face's force,
+    faces in the order of ``END_FACES``. Both default to 1 (rft_model.mobilization uses them)."""
     mid, t, n, a, b, omega = link_motion(alpha, alpha_dot, xi, link_length)
     eps = regularisation_speed(np.asarray(alpha_dot, float), quadrature, link_length)
-    exact = law.link_resultant(a, b, omega, link_length, eps) if quadrature.method == "exact" else None
+    exact = (law.link_resultant(a, b, omega, link_length, eps)
+             if quadrature.method == "exact" and element_scale is None else None)
     if exact is None:
-        F_t, F_n, tau = _midpoint_resultant(law, a, b, omega, link_length, quadrature.elements_per_link, eps)
+        n_el = quadrature.elements_per_link if element_scale is None else np.shape(element_scale)[-1]
+        F_t, F_n, tau = _midpoint_resultant(law, a, b, omega, link_length, n_el, eps, element_scale)
     else:
         F_t, F_n, tau = exact
     if isinstance(law, LawWithEndFaces) and law.end_face is not None:
-        e_t, e_n, e_tau = end_face_resultant(law, np.asarray(alpha, float), a, b, omega, eps, link_length)
+        e_t, e_n, e_tau = end_face_resultant(law, np.asarray(alpha, float), a, b, omega, eps, link_length,
+                                             face_scale)
         F_t, F_n, tau = F_t + e_t, F_n + e_n, tau + e_tau
     fx = F_t * t[..., 0] + F_n * n[..., 0]
     fy = F_t * t[..., 1] + F_n * n[..., 1]
     return np.stack([fx, fy, tau], -1)
 
 
-# The six end faces: (link, outward sign along t, joint whose angle exposes it or -1 for an outer face).
-_FACES = ((0, -1.0, -1), (2, 1.0, -1), (0, 1.0, 0), (1, -1.0, 0), (1, 1.0, 1), (2, -1.0, 1))
+# THE six end faces: (link, outward sign along t, joint whose angle exposes it or -1 for an outer face).
+END_FACES = ((0, -1.0, -1), (2, 1.0, -1), (0, 1.0, 0), (1, -1.0, 0), (1, 1.0, 1), (2, -1.0, 1))
 
 
 def face_weights(law: LawWithEndFaces, alpha):
@@ -115,7 +123,7 @@ def face_weights(law: LawWithEndFaces, alpha):
     out = np.zeros(alpha.shape[:-1] + (6, 2))
     out[..., :2, :] = 1.0
     if law.inner_faces == "exposed":
-        for k, (_, _, joint) in enumerate(_FACES[2:], start=2):
+        for k, (_, _, joint) in enumerate(END_FACES[2:], start=2):
             aj = alpha[..., joint]
             e = law.exposure(aj)
             out[..., k, 0] = np.where(aj > 0, e, 0.0)
@@ -123,15 +131,19 @@ def face_weights(law: LawWithEndFaces, alpha):
     return out
 
 
-def end_face_resultant(law: LawWithEndFaces, alpha, a, b, omega, eps, link_length=BODY_LINK_LENGTH):
-    """End-face (F_t, F_n, torque about the link midpoint) per link, in link axes, shape (M, 3) each."""
+def end_face_resultant(law: LawWithEndFaces, alpha, a, b, omega, eps, link_length=BODY_LINK_LENGTH, face_scale=None):
+    """End-face (F_t, F_n, torque about the link midpoint) per link, in link axes, shape (M, 3) each.
+
+    ``face_scale`` (M, 6): an optional factor on each face's force (faces in ``END_FACES`` order)."""
     weights = face_weights(law, alpha)  # (M, 6, 2)
+    if face_scale is not None:
+        weights = weights * np.asarray(face_scale, float)[..., None]
     active = [k for k in range(6) if np.any(weights[..., k, :] != 0)]
     zero = np.zeros(np.shape(a))
     if not active:
         return zero, zero.copy(), zero.copy()
-    links = np.array([_FACES[k][0] for k in active])
-    sign = np.array([_FACES[k][1] for k in active])  # (F,)
+    links = np.array([END_FACES[k][0] for k in active])
+    sign = np.array([END_FACES[k][1] for k in active])  # (F,)
     x, gw = np.polynomial.legendre.leggauss(law.face_nodes)
     half = 0.5 * law.face_width
     eta = np.concatenate([0.5 * half * (x - 1.0), 0.5 * half * (x + 1.0)])  # minus half, then plus half (2n,)
@@ -152,8 +164,13 @@ def end_face_resultant(law: LawWithEndFaces, alpha, a, b, omega, eps, link_lengt
     return tuple(np.einsum("...f,fl->...l", q, onehot) for q in (F_t_face, F_n_face, tau_face))
 
 
-def _midpoint_resultant(law, a, b, omega, length, n_el, eps):
-    s = (np.arange(n_el) + 0.5) / n_el * length - 0.5 * length
+def element_positions(n_el, length=BODY_LINK_LENGTH):
+    """Midpoint-quadrature element centres along a link, s in (-L/2, L/2), shape (n_el,)."""
+    return (np.arange(n_el) + 0.5) / n_el * length - 0.5 * length
+
+
+def _midpoint_resultant(law, a, b, omega, length, n_el, eps, element_scale=None):
+    s = element_positions(n_el, length)
     out_t = np.empty_like(a)
     out_n = np.empty_like(a)
     out_tau = np.empty_like(a)
@@ -163,6 +180,9 @@ def _midpoint_resultant(law, a, b, omega, length, n_el, eps):
         sl = slice(start, start + chunk)
         fa, fb, fw, fe = (x[sl][..., None] for x in flat)
         f_t, f_n = law.force_per_length(fa + 0 * s, fb + fw * s, fe)
+        if element_scale is not None:
+            scale = np.broadcast_to(element_scale, a.shape + (n_el,)).reshape(-1, 3, n_el)[sl]
+            f_t, f_n = f_t * scale, f_n * scale
         w = length / n_el
         out_t.reshape(-1, 3)[sl] = f_t.sum(-1) * w
         out_n.reshape(-1, 3)[sl] = f_n.sum(-1) * w
@@ -170,9 +190,10 @@ def _midpoint_resultant(law, a, b, omega, length, n_el, eps):
     return out_t, out_n, out_tau
 
 
-def body_wrench(law, alpha, alpha_dot, xi, quadrature=Quadrature(), link_length=BODY_LINK_LENGTH):
-    """Total force (x, y) and torque about the body origin, body frame, shape (M, 3)."""
-    w = link_wrenches(law, alpha, alpha_dot, xi, quadrature, link_length)
+def body_wrench(law, alpha, alpha_dot, xi, quadrature=Quadrature(), link_length=BODY_LINK_LENGTH,
+                element_scale=None, face_scale=None):
+    """Total force (x, y) and torque about the body origin, body frame, shape (M, 3) (scales: link_wrenches)."""
+    w = link_wrenches(law, alpha, alpha_dot, xi, quadrature, link_length, element_scale, face_scale)
     mid = link_midpoints(alpha, link_length)
     torque = w[..., 2] + mid[..., 0] * w[..., 1] - mid[..., 1] * w[..., 0]
     return np.stack([w[..., 0].sum(-1), w[..., 1].sum(-1), torque.sum(-1)], -1)
@@ -211,8 +232,9 @@ class Solution:
 
 
 def solve_body_velocity(law: ForceLaw, alpha, alpha_dot, quadrature=Quadrature(), tol=1e-10, max_iter=100,
-                        link_length=BODY_LINK_LENGTH, xi0=None) -> Solution:
-    """Solve force and torque balance for xi at every point (batched damped Newton)."""
+                        link_length=BODY_LINK_LENGTH, xi0=None, element_scale=None, face_scale=None) -> Solution:
+    """Solve force and torque balance for xi at every point (batched damped Newton); ``element_scale`` (M, 3, n)
+    and ``face_scale`` (M, 6) scale the law per element and per end face (link_wrenches)."""
     alpha = np.asarray(alpha, float).reshape(-1, 2)
     alpha_dot = np.asarray(alpha_dot, float).reshape(-1, 2)
     alpha, alpha_dot = np.broadcast_arrays(alpha, alpha_dot)
@@ -223,7 +245,9 @@ def solve_body_velocity(law: ForceLaw, alpha, alpha_dot, quadrature=Quadrature()
     scale = law.force_scale() * 3 * link_length
 
     def residual(x, idx):
-        return body_wrench(law, alpha[idx], alpha_dot[idx], x, quadrature, link_length) / scale
+        el = None if element_scale is None else element_scale[idx]
+        fa = None if face_scale is None else face_scale[idx]
+        return body_wrench(law, alpha[idx], alpha_dot[idx], x, quadrature, link_length, el, fa) / scale
 
     active = np.flatnonzero(speed > 0)
     r = np.zeros((len(alpha), 3))

@@ -45,7 +45,8 @@ def make_frame(name: str, middle_field: ConnectionField | None = None) -> Frame:
     raise ValueError(f"unknown frame {name!r}; choose one of {', '.join(FRAME_NAMES)}")
 
 
-def _nodes(n_steps):
+def magnus_nodes(n_steps):
+    """The phase step dtau and the two Gauss nodes of each of the cycle's n_steps steps, tau (n_steps, 2)."""
     dtau = 2 * np.pi / n_steps
     tau = (np.arange(n_steps)[:, None] + _GAUSS_OFFSETS[None, :]) * dtau  # (n_steps, 2)
     return tau, dtau
@@ -75,7 +76,7 @@ def _motion_from_xi(xi_nodes, tau_nodes, dtau, **report):
 
 def rft_motions(law: ForceLaw, gaits: list[Gait], n_steps=400, quadrature=Quadrature()) -> list[Motion]:
     """Nonlinear RFT along each gait, all gaits' instants solved in one batch."""
-    tau, dtau = _nodes(n_steps)
+    tau, dtau = magnus_nodes(n_steps)
     alpha = np.stack([g.shape(tau) for g in gaits])  # (G, n, 2, 2)
     alpha_dot = np.stack([g.shape_rate(tau) for g in gaits])
     sol = solve_body_velocity(law, alpha.reshape(-1, 2), alpha_dot.reshape(-1, 2), quadrature)
@@ -88,7 +89,7 @@ def rft_motions(law: ForceLaw, gaits: list[Gait], n_steps=400, quadrature=Quadra
 
 def connection_motion(middle_field: ConnectionField, gait: Gait, n_steps=400) -> Motion:
     """Integrate xi = A(alpha) alpha_dot along the gait with the middle-frame connection's splines."""
-    tau, dtau = _nodes(n_steps)
+    tau, dtau = magnus_nodes(n_steps)
     alpha = gait.shape(tau)
     middle_field.check_inside(alpha, what=f"the {gait.name} gait")
     A = middle_field.evaluate(alpha)

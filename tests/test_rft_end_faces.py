@@ -209,7 +209,7 @@ def test_exposed_halves_are_outside_the_neighbouring_box():
         mid, phi = link_midpoints(alpha, L), link_angles(alpha)
         t = np.stack([np.cos(phi), np.sin(phi)], -1)
         n = np.stack([-t[:, 1], t[:, 0]], -1)
-        for k, (link, sign, joint) in enumerate(balance._FACES[2:], start=2):
+        for k, (link, sign, joint) in enumerate(balance.END_FACES[2:], start=2):
             other = link + int(sign)  # the neighbour across this joint
             centre = mid[link] + sign * 0.5 * L * t[link]
             for half, eta in ((0, -W / 4), (1, W / 4)):
