@@ -162,3 +162,34 @@ def test_force_statement_attributes_the_excess_push_and_picks_the_base():
     assert "+1.00 N forward" in said and "+0.30 N" in said and "make 70% of the excess" in said
     assert "2.00 N in the DEM, 1.30 N by the law plus rest" in said
     assert evidence.force_statement([{"index": 0, "label": "a", "forces": None}]) is None
+
+
+def test_build_up_study_reads_the_calibration_and_the_report_reads_its_table(tmp_path):
+    """s0 = s90 / ln 10 from the calibration's mobilisation (the reference link at the law speed); the table
+    written, read back and said in the Evidence section, with the share of the smallest miss computed."""
+    import math
+
+    from validation.analysis import build_up_study as study
+
+    cal = tmp_path / "calibration" / "d1"
+    cal.mkdir(parents=True)
+    (cal / "drag_summary.json").write_text(json.dumps({
+        "law_speed": 0.04, "setup": [{"length_factor": 1.0}], "per_speed": [{"speed": 0.04}],
+        "mobilization": {"fractions": [0.5, 0.9], "travel": [[[[0.001, 0.0046], [0.002, 0.0092]]]]}}))
+    low, high = study.build_up_lengths({}, tmp_path)
+    assert low == pytest.approx(0.0046 / math.log(10)) and high == pytest.approx(0.0092 / math.log(10))
+    row = {"index": 2, "label": "circle_0.5", "gait": "circle", "amplitude": 0.5, "frame": "optimal",
+           "component": "x", "s0_low_mm": 2.0, "s0_high_mm": 4.0, "rft_plain": 0.04, "rft_build_up_low": 0.0396,
+           "rft_build_up_high": 0.0392, "build_up_over_plain_low": 0.99, "build_up_over_plain_high": 0.98,
+           "half_steps_over_plain_low": 0.985, "half_steps_over_plain_high": 0.97, "dem_over_rft": 0.5,
+           "steps": 800, "elements_per_link": 30, "cycles": 3, "unconverged": 0}
+    study.write(tmp_path, [row, dict(row, label="circle_1.0", dem_over_rft=0.6, build_up_over_plain_high=1.01)])
+    back = study.read(tmp_path)
+    assert [r["label"] for r in back] == ["circle_0.5", "circle_1.0"]
+    (said,) = study.statements(back)
+    # largest shift 2 % against misses of 50 and 40 %: 5 % of the smallest
+    assert "at most 2.0 %" in said and "misses of 50 %, 40 %" in said and "5 % of the smallest miss" in said
+    assert "circle_0.5 (x) 0.990 / 0.980 (at half the steps 0.985 / 0.970)" in said
+    lines = evidence.markdown_section(tmp_path, {"runs": []}, [])
+    assert any(line.startswith("- RFT with the calibration's force build-up") for line in lines)
+    assert study.read(tmp_path / "none") == [] and study.statements([]) == []

@@ -5,6 +5,7 @@ section, a campaign without study groups none.
 The campaign is a fake one (tests/campaign_fakes.kinematic_run: runs that record nonlinear RFT's own motion, with
 swim.h5, summary.json and config.json as real runs write them)."""
 
+import csv
 import json
 import os
 import shutil
@@ -24,7 +25,8 @@ README = ROOT / "results" / "validation" / "README.md"
 #: what a session commits from a campaign folder (the globs of results/validation/README.md)
 COMMITTED = ("PROVENANCE.md", "campaign.json", "report.md", "runs/*/summary.json", "runs/*/config.json", "runs/*/swim.h5",
              "comparison/summary.csv", "comparison/contrast.csv", "comparison/comparison.h5",
-             "comparison/convergence.csv", "comparison/convergence.json", "comparison/figures/*.png",
+             "comparison/convergence.csv", "comparison/convergence.json", "comparison/build_up.csv",
+             "comparison/figures/*.png",
              "comparison/swims/*/path.png", "calibration/*/drag_summary.json", "calibration/*/drag_law.json",
              "calibration/*/drag_law_v2.json", "calibration/*/drag_law_tabulated.json", "calibration/*/drag_law.png",
              "calibration/*/parts/*.npz", "calibration/*/parts/*.json")
@@ -285,3 +287,30 @@ def test_committed_json_results_hold_no_machine_paths():
     for path in (p for p in found if p.name == "drag_summary.json"):
         for name in json.loads(path.read_text())["files"].values():
             assert (path.parent / name).is_file() or name in NEVER, f"{path.relative_to(ROOT)}: {name}"
+
+
+def test_build_up_study_predicts_every_finished_run_and_plain_rft_is_the_comparisons(tmp_path):
+    """validation.analysis.build_up_study on a compared campaign: one row per finished run; its plain RFT (s0 = 0,
+    time-stepped, midpoint quadrature) is the comparison's nonlinear RFT (batched, exact quadrature) to the
+    discretisation, and the kinematic runs' DEM / RFT is 1; the report then says what the table holds."""
+    from validation.analysis import build_up_study as study
+
+    campaign, out = run_fake(tmp_path, PLAIN, "plain")
+    cal = out / "calibration" / "d1"
+    cal.mkdir(parents=True)
+    (cal / "drag_summary.json").write_text(json.dumps({
+        "law_speed": 0.04, "setup": [{"length_factor": 1.0}], "per_speed": [{"speed": 0.04}],
+        "mobilization": {"fractions": [0.5, 0.9], "travel": [[[[0.001, 0.004], [0.002, 0.009]]]]}}))
+    rows = study.compute(out, steps=40, elements_per_link=20, cycles=2, log=lambda *a: None)
+    assert len(rows) == len(campaign.runs()) and all(r["unconverged"] == 0 for r in rows)
+    summary = {r["label"]: r for r in csv.DictReader((out / "comparison" / "summary.csv").open())}
+    for r in rows:
+        assert r["rft_plain"] == pytest.approx(float(summary[r["label"]]["rft_x"]), rel=0.03)
+        assert float(r["dem_over_rft"]) == pytest.approx(1.0, rel=1e-3)
+        assert 0.5 < r["build_up_over_plain_low"] < 1.5 and 0.5 < r["build_up_over_plain_high"] < 1.5
+    study.write(out, rows)
+    assert subprocess.run([sys.executable, "-m", "validation.cli", "campaign", "report", str(out)],
+                          capture_output=True, text=True, timeout=300).returncode == 0
+    assert "force build-up over travel" in (out / "report.md").read_text()
+    with pytest.raises(ValueError, match="steps must be an even number"):
+        study.compute(out, steps=15)

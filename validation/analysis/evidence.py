@@ -20,7 +20,10 @@ Each assumption and the measure that tests it:
   over it plus the constraint's);
 - the force law itself: the comparison law's forces along the DEM's own motion against the DEM's, link by link and
   with the end faces apart (``validation.analysis.link_forces``): which links' forces the law misses, and whether
-  at the DEM's speed it would push the body forward (RFT swims faster) or hold it back.
+  at the DEM's speed it would push the body forward (RFT swims faster) or hold it back;
+- the force's build-up over travel (RFT gives the steady force at once): the calibration's travel to 90 % of the
+  steady force (drag_summary.json ``mobilization``) and, where ``validation.analysis.build_up_study`` has been run
+  (comparison/build_up.csv), how far RFT with that build-up moves from plain RFT.
 """
 
 from __future__ import annotations
@@ -311,8 +314,16 @@ def markdown_section(out: Path, manifest: dict, rows) -> list[str]:
     if forces:
         lines += [FORCE_TEXT, ""] + _markdown_table(FORCE_TABLE, forces) + [""]
         lines += [f"- {force_statement(runs)}"]
-    lines += [f"- {s}" for s in calibration_statements(cals)]
-    return lines + ([""] if cals else [])
+    build_up = _build_up_statements(out)
+    lines += [f"- {s}" for s in calibration_statements(cals) + build_up]
+    return lines + ([""] if cals or build_up else [])
+
+
+def _build_up_statements(out: Path) -> list[str]:
+    """What comparison/build_up.csv says (validation.analysis.build_up_study), where the study has been run."""
+    from . import build_up_study
+
+    return build_up_study.statements(build_up_study.read(out))
 
 
 def html_section(out: Path, manifest: dict, rows) -> str:
@@ -325,7 +336,7 @@ def html_section(out: Path, manifest: dict, rows) -> str:
         cells = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in row) + "</tr>" for row in rows)
         return "<table border='1'><tr>" + "".join(f"<th>{esc(c)}</th>" for c in head) + f"</tr>{cells}</table>"
 
-    said = "".join(f"<li>{esc(s)}</li>" for s in calibration_statements(cals))
+    said = "".join(f"<li>{esc(s)}</li>" for s in calibration_statements(cals) + _build_up_statements(out))
     forces = force_table(runs)
     force_html = (f"<p>{esc(FORCE_TEXT)}</p>{table(FORCE_TABLE, forces)}<p>{esc(force_statement(runs))}</p>"
                   if forces else "")
