@@ -187,8 +187,8 @@ def test_build_up_study_reads_the_calibration_and_the_report_reads_its_table(tmp
     back = study.read(tmp_path)
     assert [r["label"] for r in back] == ["circle_0.5", "circle_1.0"]
     (said,) = study.statements(back)
-    # largest shift 2 % against misses of 50 and 40 %: 5 % of the smallest
-    assert "at most 2.0 %" in said and "misses of 50 %, 40 %" in said and "5 % of the smallest miss" in said
+    # shifts 2 % (miss 50 %) and 1 % (miss 40 %): the largest share of a run's own miss is 4 %
+    assert "at most 2.0 %" in said and "of a run's own miss at most 4 % (circle_0.5: 2.0 of 50 points)" in said
     assert "circle_0.5 (x) 0.990 / 0.980 (at half the steps 0.985 / 0.970)" in said
     lines = evidence.markdown_section(tmp_path, {"runs": []}, [])
     assert any(line.startswith("- RFT with the calibration's force build-up") for line in lines)

@@ -124,22 +124,23 @@ def statements(rows: list[dict]) -> list[str]:
     if not rows:
         return []
     f = lambda v: float(v)  # noqa: E731
-    parts, shifts = [], []
+    parts, worst, share = [], 0.0, None
     for r in rows:
         lo, hi = f(r["build_up_over_plain_low"]), f(r["build_up_over_plain_high"])
         hlo, hhi = f(r["half_steps_over_plain_low"]), f(r["half_steps_over_plain_high"])
-        shifts += [lo - 1.0, hi - 1.0]
-        dem = f"; DEM / RFT {f(r['dem_over_rft']):.3g}" if r.get("dem_over_rft") not in ("", None) else ""
+        shift = max(abs(lo - 1.0), abs(hi - 1.0))
+        worst = max(worst, shift)
+        dem = ""
+        if r.get("dem_over_rft") not in ("", None):
+            miss = abs(1.0 - f(r["dem_over_rft"]))
+            dem = f"; DEM / RFT {f(r['dem_over_rft']):.3g}"
+            if miss > 0 and (share is None or shift / miss > share[0]):
+                share = (shift / miss, r["label"], 100 * miss)
         parts.append(f"{r['label']} ({r['component']}) {lo:.3f} / {hi:.3f} (at half the steps {hlo:.3f} / "
                      f"{hhi:.3f}){dem}")
     r0 = rows[0]
-    worst = max(abs(s) for s in shifts)
-    misses = [abs(1.0 - f(r["dem_over_rft"])) for r in rows if r.get("dem_over_rft") not in ("", None)]
-    verdict = ""
-    if misses:
-        share = worst / min(misses)
-        verdict = (f", against misses of {', '.join(f'{100 * m:.0f} %' for m in misses)} (DEM / RFT): at most "
-                   f"{100 * share:.0f} % of the smallest miss")
+    verdict = (f"; of a run's own miss at most {100 * share[0]:.0f} % ({share[1]}: {100 * share[0] * share[2] / 100:.1f} "
+               f"of {share[2]:.0f} points)" if share else "")
     return [f"RFT with the calibration's force build-up over travel (module rft_model.mobilization: each element's "
             f"force times 1 - exp(-s / s0), s its travel since its motion last reversed, s0 = s90 / ln 10 = "
             f"{f(r0['s0_low_mm']):.2f} and {f(r0['s0_high_mm']):.2f} mm; {r0['steps']} steps a cycle, "
