@@ -106,7 +106,8 @@ def mobilized_motions(law: ForceLaw, gaits: list[Gait], build_up_lengths, frame:
         for k in range(n_steps):
             a_k = np.broadcast_to(alpha[:, None, k], (G, S, 2, 2)).reshape(-1, 2)
             ad_k = np.broadcast_to(alpha_dot[:, None, k], (G, S, 2, 2)).reshape(-1, 2)
-            # m at the step's middle (predicted with the last step's speed): second order where nothing reverses
+            # m at the step's middle, predicted with the last step's speed (a reversal inside a step is seen at its
+            # end: the error is first order in the step there, hence build_up_study's half-step column)
             m_side = mobilized_fraction(side_travel + 0.5 * dtau * np.linalg.norm(side_prev, axis=-1),
                                         s0[None, :, None, None])
             m_face = mobilized_fraction(face_travel + 0.5 * dtau * np.linalg.norm(face_prev, axis=-1),

@@ -176,7 +176,7 @@ def test_build_up_study_reads_the_calibration_and_the_report_reads_its_table(tmp
     (cal / "drag_summary.json").write_text(json.dumps({
         "law_speed": 0.04, "setup": [{"length_factor": 1.0}], "per_speed": [{"speed": 0.04}],
         "mobilization": {"fractions": [0.5, 0.9], "travel": [[[[0.001, 0.0046], [0.002, 0.0092]]]]}}))
-    low, high = study.build_up_lengths({}, tmp_path)
+    low, high = study.build_up_lengths(tmp_path)
     assert low == pytest.approx(0.0046 / math.log(10)) and high == pytest.approx(0.0092 / math.log(10))
     row = {"index": 2, "label": "circle_0.5", "gait": "circle", "amplitude": 0.5, "frame": "optimal",
            "component": "x", "s0_low_mm": 2.0, "s0_high_mm": 4.0, "rft_plain": 0.04, "rft_build_up_low": 0.0396,

@@ -16,13 +16,12 @@ unconverged points. The report's Evidence section reads it when it is there (``s
 
     python -m validation.analysis.build_up_study results/validation/validation [--steps 800] [--elements 30]
 
-About 5 minutes on one core for five runs at the defaults (the balance is solved for all runs and lengths at once).
+About 2 minutes on one core for five runs at the defaults (the balance is solved for all runs and lengths at once).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 from pathlib import Path
@@ -36,7 +35,7 @@ COLUMNS = ("index", "label", "gait", "amplitude", "frame", "component", "s0_low_
            "cycles", "unconverged")
 
 
-def build_up_lengths(manifest: dict, out: Path):
+def build_up_lengths(out: Path):
     """(least, largest) s0 [m] = s90 / ln 10 of the campaign's calibration (its drag_summary.json), or None."""
     from .evidence import calibration_evidence
 
@@ -63,7 +62,7 @@ def compute(out_dir, steps: int = 800, elements_per_link: int = 30, cycles: int 
     summary_csv = out / "comparison" / "summary.csv"
     if not summary_csv.exists():
         raise ValueError(f"{summary_csv}: missing; run `sandswim campaign refresh` first")
-    lengths = build_up_lengths(manifest, out)
+    lengths = build_up_lengths(out)
     if lengths is None:
         raise ValueError(f"{out}: no calibration drag_summary.json with a measured build-up (mobilization)")
     pc = manifest["config"]["campaign"]["prediction"]
@@ -112,11 +111,10 @@ def write(out_dir, rows: list[dict]) -> Path:
 
 
 def read(out_dir) -> list[dict]:
+    from .compare import read_summary_csv
+
     path = Path(out_dir) / "comparison" / BUILD_UP_CSV
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+    return read_summary_csv(path) if path.exists() else []
 
 
 def statements(rows: list[dict]) -> list[str]:
