@@ -430,3 +430,29 @@ def test_refresh_from_the_command_line(tmp_path):
     manifest = json.loads((out / "campaign.json").read_text())
     assert [r["status"] for r in manifest["runs"]] == ["pending", "finished"] and manifest["source"] == str(config)
     assert main(["campaign", "refresh", str(config), "--out", str(tmp_path / "nowhere")]) == 2
+
+
+def test_fig5a_draws_each_butterfly_of_the_sweeps_frame_and_direction(tmp_path):
+    """The paper's Fig. 5A sets the butterfly against the circles: the levels are the butterfly runs' own DEM and
+    nonlinear RFT x, and only of runs in the sweep's frame and direction (a circle run or another frame is not one)."""
+    from validation.analysis.figures import butterfly_levels, campaign_sweep_figures
+
+    def run(gait, frame, direction, label, dem_x, rft_x):
+        return {f"attrs/runs/{label}": {"gait": gait, "frame": frame, "direction": direction, "label": label},
+                f"runs/{label}/dem/mean": np.array([dem_x, 0.0, 0.0]),
+                f"runs/{label}/rft/net": np.array([rft_x, 0.0, 0.0])}
+
+    amp = np.linspace(0.1, 2.0, 5)
+    curve = np.stack([amp / 10, 0 * amp, 0 * amp], axis=1)
+    data = {"attrs/sweeps/circle_cw": {"gait": "circle", "direction": "cw", "frame": "optimal"},
+            "sweeps/circle_cw/amplitude": amp, "sweeps/circle_cw/dem_amplitude": np.array([1.0]),
+            "sweeps/circle_cw/dem_mean": np.array([[0.09, 0.0, 0.0]]),
+            "sweeps/circle_cw/dem_std": np.array([[0.0, 0.0, 0.0]]),
+            **{f"sweeps/circle_cw/{p}": curve for p in ("rft", "connection", "ccf")},
+            **run("butterfly", "optimal", "cw", "butterfly", 0.197, 0.312),
+            **run("butterfly", "middle", "cw", "butterfly_middle", 0.5, 0.5),
+            **run("butterfly", "optimal", "ccw", "butterfly_ccw", 0.6, 0.6),
+            **run("circle", "optimal", "cw", "circle_1.0", 0.093, 0.159)}
+    assert butterfly_levels(data, data["attrs/sweeps/circle_cw"]) == [("butterfly", 0.197, 0.312)]
+    paths = campaign_sweep_figures(data, tmp_path)
+    assert [p.name for p in paths] == ["fig5a_circle_cw.png"] and paths[0].stat().st_size > 0

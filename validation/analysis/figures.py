@@ -312,16 +312,35 @@ def _sweep_axes(data, label, component, ax, ylabel):
 PREDICTION_ORDER = ("rft", "connection", "ccf")
 
 
+def butterfly_levels(data, sweep_attrs) -> list[tuple[str, float, float]]:
+    """The butterfly runs a circle sweep is drawn against (the paper's Fig. 5A: the butterfly beats every circle):
+    (label, DEM x mean, nonlinear RFT x) per run of gait butterfly in the sweep's frame and direction, in BL."""
+    levels = []
+    for key in sorted(k for k in data if k.startswith("attrs/runs/") and k.count("/") == 2):
+        a = data[key]
+        if (a.get("gait"), a.get("frame"), a.get("direction")) != ("butterfly", sweep_attrs["frame"],
+                                                                   sweep_attrs["direction"]):
+            continue
+        base = key.removeprefix("attrs/")
+        levels.append((a["label"], float(data[f"{base}/dem/mean"][0]), float(data[f"{base}/rft/net"][0])))
+    return levels
+
+
 def campaign_sweep_figures(data, out_dir, fmt="png"):
     """Figs. 5A (x displacement per cycle vs circle amplitude) and 5B (net rotation per cycle vs figure-eight
     amplitude): DEM points over the RFT curves (the comparison law's three predictions; each contrast law's
-    nonlinear RFT dashed, in its own frame); one figure per sweep in the data."""
+    nonlinear RFT dashed, in its own frame); in 5A each butterfly run's DEM and nonlinear RFT x as dotted
+    horizontal lines (``butterfly_levels``); one figure per sweep in the data."""
     paths = []
     labels = sorted({k.split("/")[1] for k in data if k.startswith("sweeps/")})
     for label in labels:
         attrs = data[f"attrs/sweeps/{label}"]
         fig, ax = plt.subplots(figsize=(6, 4.2))
         if attrs["gait"] == "circle":
+            for name, dem_x, rft_x in butterfly_levels(data, attrs):  # under the circles: drawn first
+                ax.axhline(dem_x, color="k", lw=1.2, ls=(0, (1, 1.5)), label=f"{name}: DEM")
+                ax.axhline(rft_x, color=_PRED_COLOURS["rft"], lw=1.0, ls=(0, (1, 1.5)),
+                           label=f"{name}: nonlinear RFT")
             _sweep_axes(data, label, 0, ax, "x displacement per cycle (BL)")
             ax.set_title(f"Fig. 5A: {attrs['direction']} circles, {attrs['frame']} frame", fontsize=10)
             name = f"fig5a_{label}"
