@@ -61,7 +61,7 @@ def compute(out_dir, steps: int = 800, elements_per_link: int = 30, cycles: int 
     manifest = read_manifest(out)
     summary_csv = out / "comparison" / "summary.csv"
     if not summary_csv.exists():
-        raise ValueError(f"{summary_csv}: missing; run `sandswim campaign refresh` first")
+        raise ValueError(f"{summary_csv}: missing; run `sandswim campaign report` first (it writes summary.csv)")
     lengths = build_up_lengths(out)
     if lengths is None:
         raise ValueError(f"{out}: no calibration drag_summary.json with a measured build-up (mobilization)")
@@ -150,7 +150,7 @@ def statements(rows: list[dict]) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m validation.analysis.build_up_study",
                                  description=__doc__.split("\n")[0])
-    ap.add_argument("campaign", help="a compared campaign folder (sandswim campaign refresh)")
+    ap.add_argument("campaign", help="a compared campaign folder (after `sandswim campaign report`, which writes comparison/summary.csv)")
     ap.add_argument("--steps", type=int, default=800, help="gait steps a cycle (even, >= 16; also run at half)")
     ap.add_argument("--elements", type=int, default=30, help="midpoint elements a link")
     ap.add_argument("--cycles", type=int, default=3, help="cycles from rest; the last is kept")
