@@ -314,3 +314,14 @@ def test_build_up_study_predicts_every_finished_run_and_plain_rft_is_the_compari
     assert "force build-up over travel" in (out / "report.md").read_text()
     with pytest.raises(ValueError, match="steps must be an even number"):
         study.compute(out, steps=15)
+    # a summary.csv written before a run finished (a refresh without a report) must not leave that run out silently
+    path = out / "comparison" / "summary.csv"
+    table = list(csv.DictReader(path.open()))
+    table[0]["status"] = "pending"
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    label = table[0]["label"]
+    with pytest.raises(ValueError, match=f"lacks the finished run\\(s\\) {label}; run `sandswim campaign report"):
+        study.compute(out, steps=40, elements_per_link=20, cycles=2, log=lambda *a: None)

@@ -53,7 +53,7 @@ def compute(out_dir, steps: int = 800, elements_per_link: int = 30, cycles: int 
 
     from ..campaign.manifest import read_manifest
     from .compare import COMPONENTS, Predictors, _gait_of, _law_for, main_component, read_summary_csv
-    from .evidence import _finished_runs
+    from .evidence import _finished_runs, runs_missing_from_summary
 
     out = Path(out_dir)
     if steps < 16 or steps % 2:
@@ -67,8 +67,12 @@ def compute(out_dir, steps: int = 800, elements_per_link: int = 30, cycles: int 
         raise ValueError(f"{out}: no calibration drag_summary.json with a measured build-up (mobilization)")
     pc = manifest["config"]["campaign"]["prediction"]
     predictors = Predictors(pc["grid"], pc["directions"], pc["steps"])
-    runs = [(row, entry, cfg) for row, entry, cfg in _finished_runs(manifest, read_summary_csv(summary_csv))
-            if cfg is not None]
+    summary = read_summary_csv(summary_csv)
+    stale = runs_missing_from_summary(manifest, summary)
+    if stale:
+        raise ValueError(f"{summary_csv}: older than campaign.json, it lacks the finished run(s) {', '.join(stale)}; "
+                         f"run `sandswim campaign report {out}` first (it rewrites summary.csv)")
+    runs = [(row, entry, cfg) for row, entry, cfg in _finished_runs(manifest, summary) if cfg is not None]
     if not runs:
         raise ValueError(f"{out}: no finished, compared run")
     rows = []

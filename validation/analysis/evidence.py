@@ -65,6 +65,23 @@ def _finished_runs(manifest: dict, rows):
             yield row, by_index[int(row["index"])], configs.get(int(row["index"]))
 
 
+def runs_missing_from_summary(manifest: dict, rows) -> list[str]:
+    """Labels of the manifest's finished runs that summary.csv's ``rows`` do not hold as finished (no row, another
+    digest, or the status of a run not yet finished when the report was written): a summary.csv older than
+    campaign.json, which would leave those runs out of whatever reads it."""
+    from ..campaign.manifest import FINISHED
+
+    by_index = {int(r["index"]): r for r in rows}
+    missing = []
+    for e in manifest["runs"]:
+        row = by_index.get(e["index"])
+        reported = row is not None and row.get("digest") == e["digest"] and (
+            row.get("status") in FINISHED or str(row.get("status")).startswith("wall-limited"))
+        if e["status"] in FINISHED and not reported:
+            missing.append(e["label"])
+    return missing
+
+
 def run_evidence(out: Path, manifest: dict, rows) -> list[dict]:
     """One dict per finished run of summary.csv's ``rows`` (with DEM values), from its summary.json; missing
     measures are None."""
