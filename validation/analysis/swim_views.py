@@ -110,7 +110,11 @@ def path_figure(cfg: dict, summary: dict, record: dict, law, out_path) -> Path:
               if np.any(steps == ramp + k * spc)]
     rft = rft_world_path(law_obj, gait, pose[starts[0]], cycles, bl)
 
-    fig, ax = plt.subplots(figsize=(6.5, 5))
+    # equal aspect: the figure takes the paths' own proportions (a wide, flat butterfly path leaves no empty half),
+    # and the legend goes below the axes, off the paths
+    span = np.ptp(np.r_[pose[:, :2], rft[:, :2]], axis=0) + 0.02 * bl
+    fig, ax = plt.subplots(figsize=(6.5, float(np.clip(5.2 * span[1] / span[0], 2.0, 6.0)) + 1.6),
+                           layout="constrained")
     ax.plot(pose[: starts[0] + 1, 0], pose[: starts[0] + 1, 1], color="0.6", lw=1.2, label="DEM, ramp")
     ax.plot(pose[starts[0]:, 0], pose[starts[0]:, 1], color="k", lw=1.6, label="DEM body frame")
     ax.plot(rft[:, 0], rft[:, 1], color="tab:blue", ls="--", lw=1.4, label=f"nonlinear RFT ({law_obj.name})")
@@ -128,9 +132,9 @@ def path_figure(cfg: dict, summary: dict, record: dict, law, out_path) -> Path:
            title=f"{g['name']} gait, amplitude {g['amplitude']:g}, {g['direction']}, {g['frequency']:g} Hz: "
                  f"{cycles} cycle{'s' if cycles != 1 else ''}")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.text(0.01, 0.01, "middle-link frame; ticks: heading at each cycle start; RFT starts at the DEM pose "
-                         "after the ramp", fontsize=7, color="0.4")
+    fig.legend(loc="outside lower center", ncol=3, fontsize=8,
+               title="middle-link frame; ticks: heading at each cycle start; RFT starts at the DEM pose after the "
+                     "ramp", title_fontsize=7)
     out_path = Path(out_path)
     fig.savefig(out_path, dpi=110, bbox_inches="tight")
     plt.close(fig)
