@@ -112,13 +112,14 @@ def path_figure(cfg: dict, summary: dict, record: dict, law, out_path) -> Path:
 
     # equal aspect: the figure takes the paths' own proportions (a wide, flat butterfly path leaves no empty half),
     # and the legend goes below the axes, off the paths
-    span = np.ptp(np.r_[pose[:, :2], rft[:, :2]], axis=0) + 0.02 * bl
+    ptp = np.ptp(np.r_[pose[:, :2], rft[:, :2]], axis=0)
+    span = ptp + 0.02 * bl
     fig, ax = plt.subplots(figsize=(6.5, float(np.clip(5.2 * span[1] / span[0], 2.0, 6.0)) + 1.6),
                            layout="constrained")
     ax.plot(pose[: starts[0] + 1, 0], pose[: starts[0] + 1, 1], color="0.6", lw=1.2, label="DEM, ramp")
     ax.plot(pose[starts[0]:, 0], pose[starts[0]:, 1], color="k", lw=1.6, label="DEM body frame")
     ax.plot(rft[:, 0], rft[:, 1], color="tab:blue", ls="--", lw=1.4, label=f"nonlinear RFT ({law_obj.name})")
-    extent = max(np.ptp(np.r_[pose[:, :2], rft[:, :2]], axis=0).max(), 0.02 * bl)
+    extent = max(ptp.max(), 0.02 * bl)
     tick = 0.08 * extent
     for i in starts:
         x, y, t = pose[i]
