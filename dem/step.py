@@ -659,12 +659,14 @@ def remap_history(order: I1, n: ti.i32, pid: I1, prev: Previous, nb: Neighbours,
             hist.wall_hist[k, p] = prev.old_wall[s_old, p]
         for b in range(hist.body_hist.shape[1]):
             hist.body_hist[k, b] = prev.old_body[s_old, b]
-        for e in range(nb.nbr_count[k]):
-            partner = pid[nb.nbr[k, e]]
+        count = nb.nbr_count[k]
+        for e in range(hist.pair_hist.shape[1]):       # slots past the count zeroed: the arrays are reused
             value = hvec(0.0, 0.0, 0.0, 0.0)
-            for e_old in range(prev.old_nbr_count[s_old]):
-                if prev.old_pid[prev.old_nbr[s_old, e_old]] == partner:
-                    value = prev.old_pair[s_old, e_old]
+            if e < count:
+                partner = pid[nb.nbr[k, e]]
+                for e_old in range(prev.old_nbr_count[s_old]):
+                    if prev.old_pid[prev.old_nbr[s_old, e_old]] == partner:
+                        value = prev.old_pair[s_old, e_old]
             hist.pair_hist[k, e] = value
 
 
@@ -968,12 +970,12 @@ class Engine:
         if self.uses_history:
             old_nbr, old_count = g.neighbours, g.neighbour_count
             old_hist = state.history
-            g.neighbours = ti.ndarray(ti.i32, shape=old_nbr.shape)
-            g.neighbour_count = ti.ndarray(ti.i32, shape=old_count.shape)
+            g.neighbours = self._spare("neighbours", old_nbr.shape, lambda s: ti.ndarray(ti.i32, shape=s))
+            g.neighbour_count = self._spare("neighbour_count", old_count.shape, lambda s: ti.ndarray(ti.i32, shape=s))
             g.build(state.position, state.radius, state.position_at_build)
-            new_hist = {"pair_history": _history_ndarray((max(n, 1), g.capacity)),
-                        "wall_history": _history_ndarray(old_hist["wall_history"].shape),
-                        "body_history": _history_ndarray(old_hist["body_history"].shape)}
+            new_hist = {"pair_history": self._spare("pair_history", (max(n, 1), g.capacity), _history_ndarray),
+                        "wall_history": self._spare("wall_history", old_hist["wall_history"].shape, _history_ndarray),
+                        "body_history": self._spare("body_history", old_hist["body_history"].shape, _history_ndarray)}
             prev = Previous(old_nbr=old_nbr, old_nbr_count=old_count, old_pair=old_hist["pair_history"],
                             old_wall=old_hist["wall_history"], old_body=old_hist["body_history"], old_pid=old_pid)
             remap_history(g.order, n, state.particle_id, prev,
@@ -981,12 +983,23 @@ class Engine:
                           History(pair_hist=new_hist["pair_history"], wall_hist=new_hist["wall_history"],
                                   body_hist=new_hist["body_history"]))
             state.history = new_hist
+            self._spares = {"neighbours": old_nbr, "neighbour_count": old_count, **old_hist}
         else:
             g.build(state.position, state.radius, state.position_at_build)
         state.build_valid = True
         self.rebuilds += 1
         self._refresh_packs(state)
         self._after_build(state)
+
+    def _spare(self, name: str, shape, make):
+        """Double buffering of what a Mindlin rebuild needs twice (the old list and history are read while the new
+        ones are written): the previous rebuild's old array ``name`` when its shape is ``shape``, else
+        ``make(shape)``.  Why not new arrays at every rebuild: Taichi 1.7 never frees a vector ndarray
+        (taichi-dev/taichi#8763: only ScalarNdarray has ``__del__``), so the process grew by its whole history at
+        every rebuild (0.5 MB a rebuild at 735 spheres; a 300k-sphere bed settling with a Mindlin law reached
+        24 GiB in 3000 steps and was killed)."""
+        old = getattr(self, "_spares", {}).get(name)
+        return old if old is not None and tuple(old.shape) == tuple(shape) else make(shape)
 
     def _after_build(self, state: State) -> None:
         """The pair list (no-history laws); the body-contact cull's block boxes (from the new build positions);
