@@ -1,6 +1,6 @@
 """Progress of long runs: a rich progress bar on a terminal, a line every ~30 s off a terminal (CI logs, nohup).
 
-The run loop calls ``start(step, end, n_particles, dt)``, ``update(step)`` at the steps returned by
+The run loop calls ``start(step, end, n_particles, dt, builds)``, ``update(step, builds)`` at the steps returned by
 ``next_step`` (about 200 updates per run, so the display never splits the engine's work into small chunks) and
 ``stop()``.
 
@@ -9,7 +9,11 @@ steps done / total, steps per second, particle steps per second and the time rem
 Off a terminal (``enabled=None`` otherwise, or ``enabled="log"``): on stderr (stdout carries the commands'
 results) a line every ``interval`` seconds (default 30; ``$SANDSWIM_PROGRESS_INTERVAL``)::
 
-    swim: step 12000/40300 (29.8 %), t = 0.3360 s, 402 steps/s (3.78e+06 particle-steps/s), ETA 70 s
+    swim: step 12000/40300 (29.8 %), t = 0.3360 s, 402 steps/s (3.78e+06 particle-steps/s), ETA 70 s;
+          since the last line 380 steps/s, a neighbour-list build every 11.4 steps
+
+(one line; the rate before the ETA is the run's mean, the tail says whether the pace holds: the rate over the
+last interval and, where the caller passes the engine's build count, the steps per neighbour-list build over it)
 
 and a closing line when the run ends or stops::
 
@@ -76,6 +80,8 @@ class ProgressDisplay:
         self._every = 1
         self._t0 = 0.0
         self._last_line = 0.0
+        self._last_line_step = 0
+        self._last_builds = None
         self._start_step = 0
         self._step = 0
         self._end = 0
@@ -83,13 +89,16 @@ class ProgressDisplay:
         self._n_particles = None
         self._active = False
 
-    def start(self, step: int, end: int, n_particles: int | None = None, dt: float | None = None) -> None:
+    def start(self, step: int, end: int, n_particles: int | None = None, dt: float | None = None,
+              builds: int | None = None) -> None:
         self._every = max(1, (end - step) // self.updates)
         self._start_step = self._step = step
         self._end = end
         self._n_particles = n_particles
         self._dt = dt
         self._t0 = self._last_line = time.perf_counter()
+        self._last_line_step = step
+        self._last_builds = builds
         self._active = self.enabled and end > step
         if not self._active or self.mode != "bar":
             return
@@ -118,7 +127,8 @@ class ProgressDisplay:
     def _sim_time(self, step: int) -> str:
         return "" if not self._dt else f", t = {step * self._dt:.4f} s"
 
-    def update(self, step: int) -> None:
+    def update(self, step: int, builds: int | None = None) -> None:
+        """The run is at ``step``; ``builds``: the engine's neighbour-list builds so far (optional)."""
         if not self._active:
             return
         self._step = step
@@ -128,13 +138,18 @@ class ProgressDisplay:
         now = time.perf_counter()
         if now - self._last_line < self.interval or step >= self._end:
             return
-        self._last_line = now
         rate, text = self._rates(step)
         total = self._end - self._start_step
         pct = 100.0 * (step - self._start_step) / total if total else 100.0
         eta = f", ETA {_duration((self._end - step) / rate)}" if rate > 0 else ""
-        log_line(f"{self.description}: step {step}/{self._end} ({pct:.1f} %){self._sim_time(step)}, {text}{eta}",
-                 self.stream)
+        recent = (step - self._last_line_step) / max(now - self._last_line, 1e-9)
+        tail = f"; since the last line {recent:,.0f} steps/s"
+        if builds is not None and self._last_builds is not None and builds > self._last_builds:
+            per_build = (step - self._last_line_step) / (builds - self._last_builds)
+            tail += f", a neighbour-list build every {per_build:.1f} steps"
+        self._last_line, self._last_line_step, self._last_builds = now, step, builds
+        log_line(f"{self.description}: step {step}/{self._end} ({pct:.1f} %){self._sim_time(step)}, {text}{eta}"
+                 f"{tail}", self.stream)
 
     def stop(self) -> None:
         if self._progress is not None:

@@ -240,7 +240,8 @@ class Simulation:
         if not self._observed_current:
             self._notify_observers()
         if self.progress is not None:
-            self.progress.start(self.step, end, n_particles=self._n_particles(), dt=getattr(self.engine, "dt", None))
+            self.progress.start(self.step, end, n_particles=self._n_particles(), dt=getattr(self.engine, "dt", None),
+                                builds=getattr(self.engine, "rebuilds", None))
         last_good = self.step
         try:
             with deferred_signals() as pending:
@@ -257,7 +258,7 @@ class Simulation:
                     if checkpoint_due:
                         self.save_checkpoint()
                     if self.progress is not None:
-                        self.progress.update(self.step)
+                        self.progress.update(self.step, getattr(self.engine, "rebuilds", None))
                     if pending:
                         break
                 if self.checkpoint_path is not None and self.last_checkpoint_step != self.step:

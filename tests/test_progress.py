@@ -23,6 +23,33 @@ def test_log_lines_off_a_terminal():
     assert lines[-1].startswith("swim: finished 1000 steps (t = 1.0000 s) in ")
 
 
+def test_log_lines_give_the_recent_pace_and_the_steps_per_list_build():
+    """The tail of each line: the rate since the previous line (here the second half runs 4x slower, so the
+    recent rate falls below the run's mean) and the steps per neighbour-list build over that interval
+    (the engine's build count passed in: a build every 10 steps, then every 25)."""
+    out = io.StringIO()
+    p = ProgressDisplay(enabled="log", description="swim", updates=8, interval=0.04, stream=out)
+    p.start(0, 400, n_particles=10, dt=1e-3, builds=0)     # updates every 50 steps
+    step = builds = 0
+    while step < 400:
+        nxt = min(p.next_step(step), 400)
+        slow = step >= 200
+        builds += (nxt - step) // (25 if slow else 10)
+        time.sleep((0.004 if slow else 0.001) * (nxt - step))
+        step = nxt
+        p.update(step, builds)
+    p.stop()
+    lines = [line for line in out.getvalue().splitlines() if line.startswith("swim: step ")]
+    assert len(lines) >= 3 and all("; since the last line " in line for line in lines)
+    fast = [line for line in lines if int(line.split()[2].split("/")[0]) <= 200]
+    assert fast and all("a neighbour-list build every 10.0 steps" in line for line in fast)
+    last = lines[-1]
+    mean = float(last.split(", ")[2].split()[0].replace(",", ""))
+    recent = float(last.split("since the last line ")[1].split()[0].replace(",", ""))
+    assert recent < 0.7 * mean
+    assert "a neighbour-list build every 25.0 steps" in last
+
+
 def test_a_stopped_run_says_where_it_stopped_and_quiet_modes_print_nothing(capsys):
     out = io.StringIO()
     p = ProgressDisplay(enabled="log", description="drag", interval=100, stream=out)

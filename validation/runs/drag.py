@@ -282,7 +282,7 @@ def drag_once(engine, state, start, psi: float, speed: float, travel: float, pro
                 raise RuntimeError(f"drag at psi = {math.degrees(psi):.4g} deg, U = {speed:g} m/s blew up at step "
                                    f"{k + 1}: particle {problem[0]}: {problem[1]}")
         if progress is not None and (k + 1) % 200 == 0:
-            progress.update(done_steps + k + 1)
+            progress.update(done_steps + k + 1, engine.rebuilds)
     time_s = dt * np.arange(1, n_steps + 1)
     out = {"time": time_s, "travelled": speed * time_s, "force": forces, "torque": torques,
            "end": start + speed * n_steps * dt * e}
