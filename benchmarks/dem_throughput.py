@@ -234,11 +234,11 @@ def time_engine(model, particles, warmup: int, steps: int, fixed_point_sums: boo
 
 
 def rss_bytes() -> int:
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    raise RuntimeError("no VmRSS in /proc/self/status")
+    from dem.memory import resident_bytes
+    rss = resident_bytes()
+    if rss is None:
+        raise RuntimeError("no VmRSS in /proc/self/status")
+    return rss
 
 
 def memory_probe(args) -> None:

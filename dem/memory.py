@@ -1,7 +1,8 @@
 """Memory of a DEM run, written once: the per-particle accounting of the engine's device arrays
 (:func:`per_particle_bytes`, used by ``dem.diagnostics.memory_bytes_per_particle`` for a live engine), an estimate
-for a run before anything is allocated (:func:`estimate_bytes`) and the memory the machine has free
-(:func:`available_bytes`).  Nothing here raises on a too-large run: callers compare and report.
+for a run before anything is allocated (:func:`estimate_bytes`), the memory the machine has free
+(:func:`available_bytes`) and the process's resident memory (:func:`resident_bytes`, in the progress lines).
+Nothing here raises on a too-large run: callers compare and report.
 
 Per particle (f64 = 8 B, i32 = 4 B, vec3 = 24 B):
   state     position, velocity, angular_velocity, force, torque, position_at_build (6 vec3), radius, mass,
@@ -75,6 +76,18 @@ def estimate_bytes(n_particles: int, n_bodies: int = 0, history: bool = False) -
     cells = max(MAX_CELLS, 8 * n)
     parts = per_particle_bytes(ESTIMATE_CAPACITY, cells / n, n_bodies, history, pairs_per_particle=ESTIMATE_PAIRS)
     return int(ALLOCATOR_MARGIN * n * sum(parts.values()) + RUNTIME_BASELINE_BYTES)
+
+
+def resident_bytes() -> int | None:
+    """This process's resident memory now (VmRSS of /proc/self/status), None where there is no /proc."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
 
 
 def available_bytes() -> int:

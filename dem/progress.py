@@ -10,10 +10,11 @@ Off a terminal (``enabled=None`` otherwise, or ``enabled="log"``): on stderr (st
 results) a line every ``interval`` seconds (default 30; ``$SANDSWIM_PROGRESS_INTERVAL``)::
 
     swim: step 12000/40300 (29.8 %), t = 0.3360 s, 402 steps/s (3.78e+06 particle-steps/s), ETA 70 s;
-          since the last line 380 steps/s, a neighbour-list build every 11.4 steps
+          since the last line 380 steps/s, a neighbour-list build every 11.4 steps, resident memory 1.02 GiB
 
-(one line; the rate before the ETA is the run's mean, the tail says whether the pace holds: the rate over the
-last interval and, where the caller passes the engine's build count, the steps per neighbour-list build over it)
+(one line; the rate before the ETA is the run's mean, the tail says whether the pace holds and the memory stays
+put: the rate over the last interval, where the caller passes the engine's build count the steps per
+neighbour-list build over it, and the process's resident memory)
 
 and a closing line when the run ends or stops::
 
@@ -28,6 +29,8 @@ from __future__ import annotations
 import os
 import sys
 import time
+
+from dem.memory import resident_bytes
 
 
 def log_interval() -> float:
@@ -147,6 +150,9 @@ class ProgressDisplay:
         if builds is not None and self._last_builds is not None and builds > self._last_builds:
             per_build = (step - self._last_line_step) / (builds - self._last_builds)
             tail += f", a neighbour-list build every {per_build:.1f} steps"
+        resident = resident_bytes()
+        if resident is not None:
+            tail += f", resident memory {resident / 2**30:.2f} GiB"
         self._last_line, self._last_line_step, self._last_builds = now, step, builds
         log_line(f"{self.description}: step {step}/{self._end} ({pct:.1f} %){self._sim_time(step)}, {text}{eta}"
                  f"{tail}", self.stream)

@@ -156,20 +156,16 @@ def test_mindlin_rebuilds_do_not_grow_the_process(taichi_runtime):
     """Taichi 1.7 never frees a vector ndarray, so a Mindlin rebuild that made its history anew grew the process
     by the whole history each time (about 0.25 MB a rebuild here: 100 MB over these 400); the engine reuses the
     previous rebuild's arrays instead.  Measured as the resident memory over 400 forced rebuilds after 50."""
-    import os
+    from dem.memory import resident_bytes
     engine, state, _ = _dense_system(tangential="mindlin")
     engine.step(state, 10)
-
-    def resident_mb():
-        with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
     for _ in range(50):
         engine._rebuild(state)
-    before = resident_mb()
+    before = resident_bytes()
     for _ in range(400):
         engine._rebuild(state)
     engine.step(state, 10)
-    assert resident_mb() - before < 20.0
+    assert (resident_bytes() - before) / 2**20 < 20.0
 
 
 @pytest.mark.parametrize("tangential", ["mindlin", "mindlin_rescale"])

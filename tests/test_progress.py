@@ -48,6 +48,8 @@ def test_log_lines_give_the_recent_pace_and_the_steps_per_list_build():
     recent = float(last.split("since the last line ")[1].split()[0].replace(",", ""))
     assert recent < 0.7 * mean
     assert "a neighbour-list build every 25.0 steps" in last
+    resident = float(last.split("resident memory ")[1].split()[0])
+    assert 0.01 < resident < 64       # GiB: this test process
 
 
 def test_a_stopped_run_says_where_it_stopped_and_quiet_modes_print_nothing(capsys):
