@@ -78,27 +78,28 @@ def estimate_bytes(n_particles: int, n_bodies: int = 0, history: bool = False) -
     return int(ALLOCATOR_MARGIN * n * sum(parts.values()) + RUNTIME_BASELINE_BYTES)
 
 
-def resident_bytes() -> int | None:
-    """This process's resident memory now (VmRSS of /proc/self/status), None where there is no /proc."""
+def _proc_kib_field(path: str, key: str) -> int | None:
+    """Bytes of the ``key:`` line (in kB) of a /proc file such as /proc/meminfo; None where there is none."""
     try:
-        with open("/proc/self/status") as fh:
+        with open(path) as fh:
             for line in fh:
-                if line.startswith("VmRSS:"):
+                if line.startswith(key + ":"):
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
     return None
 
 
+def resident_bytes() -> int | None:
+    """This process's resident memory now (VmRSS of /proc/self/status), None where there is no /proc."""
+    return _proc_kib_field("/proc/self/status", "VmRSS")
+
+
 def available_bytes() -> int:
     """Memory available to a new allocation now: MemAvailable of /proc/meminfo, else free pages x page size."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
+    available = _proc_kib_field("/proc/meminfo", "MemAvailable")
+    if available is not None:
+        return available
     try:
         return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):
