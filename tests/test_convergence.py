@@ -172,7 +172,8 @@ def test_effects_noise_floor_budget_and_verdicts_match_hand_computations(tmp_pat
     # the figure-eight study measures theta; no seeds: the noise is the base's cycle spread
     f8 = res["studies"]["figure8"]
     assert f8["component"] == "theta"
-    assert rows_by_group(f8)["figure8.frequency.half"]["effect"] == pytest.approx((-0.66 + 0.61) / 0.61)
+    # theta -0.66 against the base's -0.61 turns further in the base's direction: a positive effect
+    assert rows_by_group(f8)["figure8.frequency.half"]["effect"] == pytest.approx(-0.66 / -0.61 - 1)
     assert f8["noise"]["from"] == "cycles"
     assert f8["noise"]["floor"] == pytest.approx(np.std([-0.60, -0.62], ddof=1) / math.sqrt(2) / 0.61)
     # the start-up line: the first cycle against the mean of the others

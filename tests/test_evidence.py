@@ -19,7 +19,7 @@ def test_agreement_counts_the_goal_only_where_it_applies_and_the_sign_everywhere
     rows = [row(0, "circle", 1.0, "campaign", "rft", 0.050, 0.056),            # +12 %: within 15 %
             row(1, "circle", 0.5, "campaign", "rft", 0.020, 0.030),            # +50 %: a miss
             row(2, "circle", 1.5, "campaign", "rft", 0.080, 0.200),            # +150 %, but above 1 rad: no goal
-            row(3, "figure8", 1.0, "campaign", "rft", 0.0, 0.0, -0.60, -0.50),  # theta (-0.5 + 0.6) / 0.6 = +16.7 %: a miss
+            row(3, "figure8", 1.0, "campaign", "rft", 0.0, 0.0, -0.60, -0.50),  # theta -0.5 / -0.6 - 1 = -16.7 %: a miss
             row(4, "butterfly", 1.0, "campaign", "rft", 0.10, -0.02),          # wrong sign
             row(0, "circle", 1.0, "campaign_side_only", "rft", 0.060, 0.056),  # -6.7 %
             row(0, "circle", 1.0, "viscous", "rft", 0.030, 0.056)]             # a contrast law: not judged
@@ -30,7 +30,7 @@ def test_agreement_counts_the_goal_only_where_it_applies_and_the_sign_everywhere
     assert "viscous" not in a["summary"]
     by = {(e["index"], e["law_label"]): e for e in a["runs"]}
     assert by[(0, "campaign")]["reldiff"] == pytest.approx(0.12)
-    assert by[(3, "campaign")]["component"] == "theta" and by[(3, "campaign")]["reldiff"] == pytest.approx(1 / 6)
+    assert by[(3, "campaign")]["component"] == "theta" and by[(3, "campaign")]["reldiff"] == pytest.approx(-1 / 6)
     assert not by[(2, "campaign")]["goal_applies"] and by[(4, "campaign")]["sign_right"] is False
     text = " ".join(a["statements"])
     assert "nonlinear RFT: 1 of 3 within 15 %, sign right in 4 of 5" in text
@@ -38,6 +38,19 @@ def test_agreement_counts_the_goal_only_where_it_applies_and_the_sign_everywhere
     assert [m.split(" (")[0] for m in misses] == ["Miss: run 1", "Miss: run 3", "Miss: run 4"]
     assert "wrong sign" in misses[2]
     assert paper_agreement([])["statements"] == ["Agreement: no finished run."]
+
+
+def test_the_relative_difference_reads_alike_for_either_sign():
+    """Mirror symmetry: a gait and its mirror image (every displacement of the DEM and of RFT negated) have the same
+    relative difference, a shortfall reads negative in both, and a wrong sign reads below -100 %."""
+    from validation.analysis.compare import relative_difference
+    assert relative_difference(0.056, 0.123) == pytest.approx(relative_difference(-0.056, -0.123))
+    assert relative_difference(-0.056, -0.123) == pytest.approx(0.056 / 0.123 - 1) and 0.056 / 0.123 - 1 < 0
+    assert relative_difference(-0.7786, -0.7638) > 0  # a first cycle that turns further than the later ones
+    assert relative_difference(0.02, -0.10) == pytest.approx(-1.2)
+    assert relative_difference(0.02, 1e-12) != relative_difference(0.02, 1e-12)  # NaN: no reference to compare with
+    mirrored = [row(3, "figure8", 1.0, "campaign", "rft", 0.0, 0.0, s * -0.60, s * -0.50) for s in (1, -1)]
+    assert [e["reldiff"] for e in paper_agreement(mirrored)["runs"]] == pytest.approx([-1 / 6, -1 / 6])
 
 
 def test_dem_over_each_law_uses_the_main_component_and_every_label():

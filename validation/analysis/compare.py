@@ -29,7 +29,7 @@ Outputs (``compare_campaign``), in ``OUT/comparison/``:
   and ``sweeps/figure8/``: ``amplitude`` (K,) [rad], ``rft``, ``connection``, ``ccf`` (K, 3) net per cycle,
   ``dem_amplitude`` (R,), ``dem_mean`` (R, 3), ``dem_std`` (R, 3) (over cycles), ``dem_digest`` (R,) strings.
   File attributes: units, conventions, law, campaign name, format "sandswim-comparison" version 1.
-- ``summary.csv``: one row per run, columns ``SUMMARY_COLUMNS`` (relative difference (DEM - p) / |p|, empty
+- ``summary.csv``: one row per run, columns ``SUMMARY_COLUMNS`` (relative difference DEM / p - 1, ``relative_difference``, empty
   where |p| < 1e-6; dem_over_rft_* = DEM / RFT likewise; cycles_used: the cycles in the DEM mean).
 A law file (the csv's law, the h5's law attributes) is named as the manifest records it (``recorded_path``: relative
 to the campaign folder), so the committed tables do not carry this checkout's absolute paths.
@@ -46,7 +46,7 @@ Contrast (issue 11 item 4): every finished run is also predicted with more laws 
   file's stem (one the comparison law already is is left out).
 Each label in its own ``rft.frame`` (the optimal frame is the law's own: the DEM is moved into each, so the DEM
 columns differ between labels only there). Outputs: ``contrast.csv`` (one row per finished run x label x
-prediction, columns ``CONTRAST_COLUMNS``; reldiff = (DEM - p) / |p|, empty where |p| < 1e-6), and in comparison.h5
+prediction, columns ``CONTRAST_COLUMNS``; reldiff = DEM / p - 1, empty where |p| < 1e-6), and in comparison.h5
 ``runs/<key>/contrast/<label>/``: ``dem/mean``, ``dem/std``, ``dem/per_cycle`` and ``{rft,connection,ccf}/net``
 (attributes law_label, law_source, law_kind, description, frame, units), and on each sweep
 ``sweeps/<sweep>/contrast/<label>/``: ``amplitude``, ``rft``, ``connection``, ``ccf`` (the law's curves).
@@ -263,8 +263,17 @@ def sweep_curves(predictors: Predictors, law: str, frame: str, gait_name: str, d
             **{k: np.array([getattr(p, k) for p in preds]).reshape(-1, 3) for k in PREDICTIONS}}
 
 
+def relative_difference(value, reference, small: float = SMALL) -> float:
+    """value / reference - 1: how much further value goes than reference in reference's own direction, NaN where
+    |reference| <= small. One convention for every sign: a DEM rotation of -0.056 rad against a predicted -0.123 is
+    -54 %, as 0.056 against 0.123 is (the (value - reference) / |reference| used before read +54 % there), and a
+    wrong sign reads below -100 %. The comparisons' reldiff and the convergence study's effects are this."""
+    return value / reference - 1.0 if abs(reference) > small else float("nan")
+
+
 def _rel(dem, pred):
-    return "" if abs(pred) < SMALL else (dem - pred) / abs(pred)
+    rel = relative_difference(dem, pred)
+    return "" if not np.isfinite(rel) else rel
 
 
 def _ratio(dem, pred):
@@ -577,7 +586,7 @@ def paper_agreement(rows) -> dict:
             continue
         comp = main_component(r["gait"])
         dem, pred = _num(r[f"dem_{comp}"]), _num(r[comp])
-        rel = (dem - pred) / abs(pred) if abs(pred) > SMALL else float("nan")
+        rel = relative_difference(dem, pred)
         goal = ((r["gait"] == "circle" and _num(r["amplitude"]) <= AGREEMENT_CIRCLE_MAX_AMPLITUDE + 1e-9)
                 or r["gait"] == "figure8")
         entry = {"index": int(r["index"]), "label": r["label"], "gait": r["gait"], "amplitude": _num(r["amplitude"]),

@@ -76,7 +76,7 @@ from dem.io import atomic_path
 
 from ..config import ConvergenceConfig, manifest_convergence
 from ..runs.swim import cycles_clear_of_walls, cycles_so_far
-from .compare import main_component  # the component a study measures: theta for the figure-eight, else x
+from .compare import main_component, relative_difference  # main_component: theta for the figure-eight, else x
 
 #: resolved-config keys (or key prefixes ending in ".") that are not factors: the record, cycles, the comparison
 NOT_A_FACTOR = ("gait.cycles", "run.output_every", "run.threads", "run.checkpoint_every", "run.snapshot_frames",
@@ -162,7 +162,7 @@ def startup_decision(values, tolerance: float = 0.05) -> dict:
     kept = x[skip:]
     spread = float(kept.std(ddof=1) / abs(kept.mean())) if abs(kept.mean()) > SMALL else float("inf")
     n = max(2, int(math.ceil((spread / (tolerance / 2)) ** 2 - 1e-12)))
-    return {"first_vs_rest": dev / abs(m) if abs(m) > SMALL else float("nan"), "skip_cycles": skip,
+    return {"first_vs_rest": _rel(x[0], m), "skip_cycles": skip,
             "relative_spread": spread, "cycles_after_skip": n, "cycles": skip + n}
 
 
@@ -213,7 +213,7 @@ def find_studies(manifest: dict) -> dict:
 
 
 def _rel(value: float, ref: float) -> float:
-    return (value - ref) / abs(ref) if abs(ref) > SMALL else float("nan")
+    return relative_difference(value, ref, SMALL)
 
 
 def _verdict(effect: float, noise: float, tolerance: float) -> str:
@@ -527,7 +527,7 @@ def convergence_figure(study: dict, path: Path) -> Path | None:
     comp = study.get("component") or "x"
     bud = study.get("budget") or {}
     budget = (f"; budget {100 * bud['sum']:.2g} % (RSS {100 * bud['rss']:.2g} %)" if bud.get("per_factor") else "")
-    ax.set(xlabel=f"signed effect on {comp} per cycle, (factor - base) / |base| (%)",
+    ax.set(xlabel=f"signed effect on {comp} per cycle, factor / base - 1 (%)",
            title=f"Convergence study '{study['study']}' (green: converged){budget}")
     ax.legend(loc="best", fontsize=8)
     path = Path(path)
@@ -622,7 +622,7 @@ def markdown_section(result: dict, out: Path) -> list[str]:
     """The report's "Convergence" section (lines of markdown)."""
     lines = ["## Convergence", "",
              "Each factor's signed relative effect on the base's displacement per cycle (middle-link frame; x "
-             "for circles, theta for the figure-eight), (factor - base) / |base| over a common window of cycles "
+             "for circles, theta for the figure-eight), factor / base - 1 (positive: further in the base's direction) over a common window of cycles "
              f"(start-up cycles left out: {result['skip_cycles']}), beside the noise floor (the larger of the "
              "std over bed seeds and the cycle-to-cycle standard error pooled over the base and its seed runs). "
              "Verdict: converged when below "
