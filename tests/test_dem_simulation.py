@@ -114,7 +114,7 @@ class RecordingProgress:
     def next_step(self, step):
         return step + 10
 
-    def update(self, step):
+    def update(self, step, builds=None):
         self.calls.append("update")
 
     def stop(self):
