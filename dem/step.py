@@ -721,6 +721,7 @@ class Engine:
         self._bound = None
         self.dt = None
         self.rebuilds = 0
+        self._spares = {}  # a Mindlin rebuild's old list and history arrays, reused by the next one (_spare)
         # Contacts of a sphere whose centre is inside a body's box, summed over every force evaluation since
         # this engine was made (``dem.diagnostics.overlap_stats``: inside_box_events).
         self._inside_events = ti.ndarray(ti.i64, shape=1)
@@ -998,7 +999,7 @@ class Engine:
         (taichi-dev/taichi#8763: only ScalarNdarray has ``__del__``), so the process grew by its whole history at
         every rebuild (0.5 MB a rebuild at 735 spheres; a 300k-sphere bed settling with a Mindlin law reached
         24 GiB in 3000 steps and was killed)."""
-        old = getattr(self, "_spares", {}).get(name)
+        old = self._spares.get(name)
         return old if old is not None and tuple(old.shape) == tuple(shape) else make(shape)
 
     def _after_build(self, state: State) -> None:
