@@ -445,11 +445,15 @@ def test_the_study_base_keeps_the_paper_robot_and_the_factors_their_sizes(study)
 def test_the_study_cost_is_what_its_comments_say(study):
     cost = convergence.campaign_cost(study)
     assert cost["total_particle_steps"] == pytest.approx(1.0e12, rel=0.03)
-    assert cost["hours"] == pytest.approx(42.2, abs=0.3)
+    assert cost["hours"] == pytest.approx(43.7, abs=0.3)
     assert cost["groups"]["circle.base"]["hours"] == pytest.approx(1.3, abs=0.05)
     assert cost["beds"] == 15
     text = STUDY.read_text()
-    assert "about 42 hours on 2 cores" in text and "1.0e12 particle-steps" in text
+    assert "about 44 hours on 2 cores" in text and "1.0e12 particle-steps" in text
+    # the Mindlin run: the restitution run's particle-steps (same N, steps and an own bed) at HISTORY_LAW_COST
+    mindlin, restitution = (cost["groups"][g] for g in ("circle.friction_law.mindlin", "circle.restitution.e0.9"))
+    assert mindlin["particle_steps"] == pytest.approx(restitution["particle_steps"], rel=1e-9)
+    assert mindlin["hours"] == pytest.approx(convergence.HISTORY_LAW_COST * restitution["hours"], rel=1e-9)
 
 
 def test_drag_paper_link_config():

@@ -52,7 +52,8 @@ tolerance dashed). ``validation.analysis.report`` adds its "Convergence" section
 Cost model (``run_cost``, ``campaign_cost``; REFERENCE.md section 6): particle-steps = N x (resettle + ramp +
 cycles x steps per cycle), with N and the time step exactly as ``sandswim swim`` builds them, plus settling each
 distinct bed once (``SETTLE_TIME`` simulated seconds, assumed); hours at ``THROUGHPUT`` particle-steps per
-CPU-second per core. ``python -m validation.analysis.convergence cost CONFIG`` prints the table of a campaign;
+CPU-second per core (a run's progress line gives particle-steps per second in all: on 2 threads pass half of it),
+times ``HISTORY_LAW_COST`` for a run with the Mindlin law. ``python -m validation.analysis.convergence cost CONFIG`` prints the table of a campaign;
 ``python -m validation.analysis.convergence analyse OUT`` writes the outputs above;
 ``python -m validation.analysis.convergence startup RUN_DIR`` applies the start-up and cycle-count rule
 (``startup_decision``) to a finished base run; ``python -m validation.analysis.convergence cycles RUN_DIR``
@@ -73,6 +74,7 @@ from pathlib import Path
 import numpy as np
 
 from dem.io import atomic_path
+from dem.model import HISTORY_LAWS
 
 from ..config import ConvergenceConfig, manifest_convergence
 from ..runs.swim import cycles_clear_of_walls, cycles_so_far
@@ -86,7 +88,15 @@ SMALL = 1e-9
 #: particle-steps per CPU-second per core (benchmarks/dem_throughput.py, 2026-12-12: 3.25e6 on 1 thread at
 #: 100k spheres, 3.3e6 at 20k); the engine of issue 9 will change it: pass --throughput
 THROUGHPUT = 3.3e6
-#: simulated seconds to settle a bed from the loose fill (measured: 0.425 s for the 100k-sphere benchmark bed,
+#: cost of a step under a history law (dem.model.HISTORY_LAWS: Mindlin) relative to the Coulomb law without
+#: history, for the particle-particle contacts' law (most of a step's work): a history law reads and writes a
+#: per-contact spring at every step, remaps them at every neighbour-list build and rebuilds the list more often.
+#: Measured on one 2-core VM, each run alone on 2 threads (results/validation/study/PROVENANCE.md, sessions 33-34):
+#: the study's Mindlin bed settled in 15 500 steps in 19.0 min against 17 000 steps in 13.9 min for a Coulomb seed
+#: bed (299k and 304k spheres: 1.5x a particle-step); the Mindlin swim made 2.0-3.1e6 particle-steps/s against
+#: 5.3-6.2e6 for the Coulomb swims (2.2-2.6x); weighted by the base's settling (15 %) and swim (85 %): 2.2.
+HISTORY_LAW_COST = 2.2
+#: simulated seconds to settle a bed#: simulated seconds to settle a bed from the loose fill (measured: 0.425 s for the 100k-sphere benchmark bed,
 #: 10.5 cm deep at E = 5e7 Pa; 0.449 s, 16000 steps, for a 14 cm deep 8 x 8 cm column of 4753 spheres at E = 5e6 Pa,
 #: the study's depth and stiffness; assumed 0.5 s for any bed here)
 SETTLE_TIME = 0.5
@@ -716,7 +726,12 @@ def run_cost(cfg) -> dict:
     steps = resettle + schedule.total_steps
     return {"n_particles": n, "dt": schedule.dt, "steps_per_cycle": schedule.steps_per_cycle,
             "ramp_steps": schedule.ramp_steps, "resettle_steps": resettle, "cycles": schedule.cycles,
-            "steps": steps, "particle_steps": float(n) * steps}
+            "steps": steps, "particle_steps": float(n) * steps, "step_cost": step_cost(cfg)}
+
+
+def step_cost(cfg) -> float:
+    """A step's cost relative to the Coulomb law without history (``HISTORY_LAW_COST`` for a history law)."""
+    return HISTORY_LAW_COST if cfg.contact.particle_particle.tangential in HISTORY_LAWS else 1.0
 
 
 def bed_identity(cfg) -> str:
@@ -748,25 +763,26 @@ def campaign_cost(campaign, throughput: float = THROUGHPUT, cores: int = 2) -> d
             beds[key] = settle
         total = c["particle_steps"] + settle
         rows.append({"index": run.index, "group": run.group, "label": run.label(), "digest": run.digest, **c,
-                     "settle_particle_steps": settle, "total_particle_steps": total, "hours": total / rate / 3600})
+                     "settle_particle_steps": settle, "total_particle_steps": total,
+                     "hours": total * c["step_cost"] / rate / 3600})
     groups: dict = {}
     for r in rows:
         g = groups.setdefault(r["group"], {"runs": 0, "particle_steps": 0.0, "hours": 0.0})
         g["runs"] += 1
         g["particle_steps"] += r["total_particle_steps"]
         g["hours"] += r["hours"]
-    total = sum(r["total_particle_steps"] for r in rows)
-    return {"rows": rows, "groups": groups, "beds": len(beds), "total_particle_steps": total,
-            "hours": total / rate / 3600, "throughput_per_core": throughput, "cores": cores}
+    return {"rows": rows, "groups": groups, "beds": len(beds),
+            "total_particle_steps": sum(r["total_particle_steps"] for r in rows),
+            "hours": sum(r["hours"] for r in rows), "throughput_per_core": throughput, "cores": cores}
 
 
 def _print_cost(cost: dict, file=sys.stdout):
     print(f"{'idx':>3} {'group':<38} {'N':>8} {'dt [s]':>9} {'steps/cyc':>9} {'cyc':>3} {'p-steps':>9} "
-          f"{'+settle':>9} {'hours':>6}", file=file)
+          f"{'+settle':>9} {'cost':>4} {'hours':>6}", file=file)
     for r in cost["rows"]:
         print(f"{r['index']:>3} {r['group'][:38]:<38} {r['n_particles']:>8} {r['dt']:>9.3e} {r['steps_per_cycle']:>9} "
-              f"{r['cycles']:>3} {r['particle_steps']:>9.3g} {r['settle_particle_steps']:>9.3g} {r['hours']:>6.2f}",
-              file=file)
+              f"{r['cycles']:>3} {r['particle_steps']:>9.3g} {r['settle_particle_steps']:>9.3g} "
+              f"{r['step_cost']:>4.1f} {r['hours']:>6.2f}", file=file)
     print(f"total: {len(cost['rows'])} runs, {cost['beds']} beds to settle, {cost['total_particle_steps']:.3g} "
           f"particle-steps, {cost['hours']:.1f} hours on {cost['cores']} cores at "
           f"{cost['throughput_per_core']:.3g} particle-steps per CPU-second per core", file=file)
@@ -777,7 +793,7 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("cost", help="cost table of a campaign config (particle-steps, hours)")
     c.add_argument("config")
-    c.add_argument("--throughput", type=float, default=THROUGHPUT, help="particle-steps per CPU-second per core")
+    c.add_argument("--throughput", type=float, default=THROUGHPUT, help="particle-steps per CPU-second per core (half the rate in all of a run on 2 threads)")
     c.add_argument("--cores", type=int, default=2)
     c.add_argument("--json", action="store_true")
     c.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
