@@ -53,7 +53,8 @@ Cost model (``run_cost``, ``campaign_cost``; REFERENCE.md section 6): particle-s
 cycles x steps per cycle), with N and the time step exactly as ``sandswim swim`` builds them, plus settling each
 distinct bed once (``SETTLE_TIME`` simulated seconds, assumed); hours at ``THROUGHPUT`` particle-steps per
 CPU-second per core (a run's progress line gives particle-steps per second in all: on 2 threads pass half of it),
-times ``HISTORY_LAW_COST`` for a run with the Mindlin law. ``python -m validation.analysis.convergence cost CONFIG`` prints the table of a campaign;
+times ``HISTORY_LAW_COST`` for a run with the Mindlin law. ``python -m validation.analysis.convergence cost CONFIG``
+prints the table of a campaign;
 ``python -m validation.analysis.convergence analyse OUT`` writes the outputs above;
 ``python -m validation.analysis.convergence startup RUN_DIR`` applies the start-up and cycle-count rule
 (``startup_decision``) to a finished base run; ``python -m validation.analysis.convergence cycles RUN_DIR``
@@ -96,7 +97,7 @@ THROUGHPUT = 3.3e6
 #: bed (299k and 304k spheres: 1.5x a particle-step); the Mindlin swim made 2.0-3.1e6 particle-steps/s against
 #: 5.3-6.2e6 for the Coulomb swims (2.2-2.6x); weighted by the base's settling (15 %) and swim (85 %): 2.2.
 HISTORY_LAW_COST = 2.2
-#: simulated seconds to settle a bed#: simulated seconds to settle a bed from the loose fill (measured: 0.425 s for the 100k-sphere benchmark bed,
+#: simulated seconds to settle a bed from the loose fill (measured: 0.425 s for the 100k-sphere benchmark bed,
 #: 10.5 cm deep at E = 5e7 Pa; 0.449 s, 16000 steps, for a 14 cm deep 8 x 8 cm column of 4753 spheres at E = 5e6 Pa,
 #: the study's depth and stiffness; assumed 0.5 s for any bed here)
 SETTLE_TIME = 0.5
